@@ -79,6 +79,24 @@ def apply_patch(text: str) -> None:
     setattr(module, name, type(getattr(module, name))(value))
 
 
+def name_threads() -> None:
+    """Give every Python thread its name in the kernel too (``/proc/<pid>/task/*/comm``), so the
+    benchmarks can tell the bus, MAVLink, writer and status threads apart."""
+    import ctypes
+    import threading
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    pr_set_name = 15
+    bootstrap = threading.Thread._bootstrap_inner  # type: ignore[attr-defined]
+
+    def named(self: threading.Thread) -> None:
+        libc.prctl(pr_set_name, self.name.encode()[:15], 0, 0, 0)
+        bootstrap(self)
+
+    threading.Thread._bootstrap_inner = named  # type: ignore[attr-defined]
+    libc.prctl(pr_set_name, b"row-loop", 0, 0, 0)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--autopilot", required=True,
@@ -94,6 +112,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     rest = list(args.rest)
     if rest[:1] == ["--"]:
         rest = rest[1:]
+    name_threads()
     install(args.autopilot, args.sensors, power_up=not args.no_power_up_wait)
     for patch in args.patch:
         apply_patch(patch)

@@ -14,6 +14,14 @@ not hold the bus meanwhile: the drivers see the bus through :class:`WorkerBus`, 
 ``sleep`` serves the other sensors of the bus that fall due during the wait
 (:meth:`BusWorker.wait`). Transfers stay serialized, since everything runs on the worker's
 thread, and a faulty chip's long waits cannot starve a 10 Hz sensor on the same bus.
+
+Wake-ups: with a :class:`~companion_core.runner.schedule.RowSchedule`, a slot whose period is a
+whole number of row periods is read ``BUS_LEAD`` before the nearest row deadline, so the
+sensors of a bus fall due together and are served in one wake-up of the thread, just before
+the row that writes their values. Those due together are stepped shortest wait first (each
+slot's last waits are remembered): a wait serves the next one, so the longest conversion is
+waited for innermost and covers the others, one sleep for all. Between steps the
+thread sleeps until the next due time, however far away (``stop`` ends the sleep at once).
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ from companion_core.bus.scan import ScanMemory, scan_bus
 from companion_core.clock import Clock
 from companion_core.errors import CompanionError
 from companion_core.runner.health import Backoff, Health
+from companion_core.runner.schedule import BUS_LEAD, RowSchedule
 from companion_core.runner.sensors import SensorSlot
 from companion_core.sensor import DeviceInfo, Sensor
 
@@ -38,6 +47,8 @@ SlotFactory = Callable[[type[Sensor], int, int, DeviceInfo], SensorSlot]
 
 
 RESCAN_MODES = ("disarmed", "always", "never")
+MAX_SLEEP = 5.0
+"""Longest single sleep of an idle worker (s); the stop event ends any sleep at once."""
 
 
 def probe(
@@ -91,6 +102,7 @@ class BusWorker:
     chip found after start (hot-plug). ``idle``, when set (``Runner.advance`` on a simulated
     clock), is called with a monotonic time during a driver's wait to run everything else that
     is due before it (row ticks, other buses), as their own threads would in real time.
+    ``schedule``: the row loop's deadlines, to read sensors just before the rows (above).
     """
 
     def __init__(
@@ -106,6 +118,7 @@ class BusWorker:
         rescan_interval: float = 10.0,
         rescan: str = "disarmed",
         backoff: Backoff | None = None,
+        schedule: RowSchedule | None = None,
     ) -> None:
         if rescan not in RESCAN_MODES:
             raise ValueError(f"rescan must be one of {', '.join(RESCAN_MODES)}, not {rescan!r}")
@@ -125,6 +138,7 @@ class BusWorker:
         self.rescans_held = 0  # due rescans not run because the vehicle was armed
         self._held_logged = False
         self.backoff = backoff or Backoff(1.0, 30.0)
+        self.schedule = schedule
         self.slots: list[SensorSlot] = []
         self.bus: Any = None
         self.bus_error = ""
@@ -134,6 +148,8 @@ class BusWorker:
         self.idle: Callable[[float], None] | None = None
         self.active = 0  # > 0 while a step of this worker runs (possibly inside a wait)
         self._busy: set[SensorSlot] = set()  # slots in the middle of a step
+        self._stepping: list[SensorSlot] = []  # the slots being stepped, innermost last
+        self._waited: dict[SensorSlot, float] = {}  # s of waits asked for by each slot
         self._thread: threading.Thread | None = None
 
     # --- the bus ------------------------------------------------------------------------------
@@ -200,7 +216,7 @@ class BusWorker:
         try:
             if not self.ensure_bus(now):
                 return
-            for slot in sorted(self.slots, key=lambda s: s.next_due):
+            for slot in sorted(self.slots, key=self._order):
                 # a slot already served during another's wait is due later now
                 if slot.next_due <= now and slot not in self._busy:
                     self._step_slot(slot)
@@ -229,21 +245,34 @@ class BusWorker:
             self._held_logged = True
         return False
 
+    def _order(self, slot: SensorSlot) -> tuple[float, float]:
+        """Due first; of those due together, the shortest waits first (see the module)."""
+        return slot.next_due, self._waited.get(slot, 0.0)
+
     def _step_slot(self, slot: SensorSlot) -> None:
         self._busy.add(slot)
+        self._stepping.append(slot)
+        self._waited[slot] = 0.0
         try:
             slot.step(self.bus, self.clock.monotonic(), self.clock.monotonic)
         finally:
             self._busy.discard(slot)
+            self._stepping.pop()
+        if self.schedule is not None:
+            slot.next_due = self.schedule.align(slot.next_due, slot.period,
+                                                self.clock.monotonic(), BUS_LEAD)
 
     def _next_idle_slot(self) -> SensorSlot | None:
         idle = [slot for slot in self.slots if slot not in self._busy]
-        return min(idle, key=lambda s: s.next_due, default=None)
+        return min(idle, key=self._order, default=None)
 
     def wait(self, seconds: float) -> None:
         """A driver on this bus waits ``seconds`` for its chip: meanwhile, step the other slots
         that fall due (in due order; a wait may end late by what they take, never early)."""
         clock = self.clock
+        if self._stepping:
+            slot = self._stepping[-1]
+            self._waited[slot] = self._waited.get(slot, 0.0) + max(seconds, 0.0)
         if self.active == 0 or self.bus is None:
             # outside a step (the start-up scan, closing the drivers): a plain wait
             clock.sleep(max(seconds, 0.0))
@@ -277,8 +306,8 @@ class BusWorker:
             now = self.clock.monotonic()
             due = self.next_due()
             if due > now:
-                # Waits are bounded so a stop request is seen promptly.
-                stop.wait(min(due - now, 0.5))
+                # one sleep until the next due time: nothing else changes the slots' due times
+                stop.wait(min(due - now, MAX_SLEEP))
                 continue
             try:
                 self.step(now)

@@ -37,6 +37,7 @@ from companion_core.runner.metadata import (
     system_clock_synchronized,
 )
 from companion_core.runner.policy import Policy, RowState
+from companion_core.runner.schedule import RowSchedule
 from companion_core.runner.sensors import SensorSlot
 from companion_core.runner.timebase import TimeKeeper
 from companion_core.runner.writer import Writer
@@ -163,6 +164,8 @@ class Runner:
         self.wall = wall or (lambda: datetime.now(UTC))
         self.threaded = threaded
         self.on_tick: list[TickHook] = []
+        self.schedule = RowSchedule(1.0 / settings.log.rate)
+        """The row deadlines, which the bus workers and the source align their work to."""
         connect_grace = settings.log.connect_grace
         # the rows of the wait for an autopilot, written if none comes (the newest kept)
         self._held: deque[Row] = deque(
@@ -252,6 +255,7 @@ class Runner:
                 make_slot=self._detected_slot, on_new_slot=self._hot_plugged,
                 auto_detect=cfg.auto_detect, rescan_interval=cfg.rescan_interval,
                 rescan=cfg.rescan, backoff=Backoff(cfg.retry_initial, cfg.retry_max),
+                schedule=self.schedule,
             ))
         by_bus = {w.number: w for w in self.workers}
         for entry in cfg.devices:
@@ -318,7 +322,10 @@ class Runner:
     ) -> SensorSlot:
         first = not any(s.cls is cls for s in self._all_slots())
         options = options if options is not None else cls.Options()
-        period = cls.period_for(options) if period is None else period
+        if period is None:
+            # a reading taken between two rows would never be written: by default a sensor is
+            # read at most once per row (an MPR's 10 Hz becomes 5 Hz at the default rate)
+            period = max(cls.period_for(options), self.schedule.period)
         cfg = self.settings.sensors
         return SensorSlot(
             cls, bus, address,
@@ -650,6 +657,9 @@ class Runner:
         for follower in self.writer.followers:
             follower.start()
         if self.source is not None and self.threaded:
+            follow = getattr(self.source, "follow_rows", None)  # a duck-typed source may lack it
+            if follow is not None:
+                follow(self.schedule)
             self.source.start()
         if self.threaded:
             for worker in self.workers:
@@ -665,6 +675,7 @@ class Runner:
         self.start()
         period = 1.0 / self.settings.log.rate
         t0 = self.clock.monotonic()
+        self.schedule.start(t0)
         k = 0
         reason = "stopped"
         behind_logged = False
@@ -711,6 +722,7 @@ class Runner:
         if not self._setup_done:
             self.start()
             self._t0 = self.clock.monotonic()
+            self.schedule.start(self._t0)
             self._k = 0
             for worker in self.workers:
                 # a driver waiting for its chip lets the row loop and the other buses run, as

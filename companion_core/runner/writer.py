@@ -9,6 +9,13 @@ It also owns the disk-trouble episode: when a file cannot start (budget short) o
 fills while writing, the file is closed cleanly, the problem is logged and sent as STATUSTEXT
 once, and a new file is tried every ``retry_interval`` seconds of row time until it works.
 
+Wake-ups: a row is not handed over at once unless the sink wants it (its ``sync_due()`` says
+when its next write will sync the file): the thread is woken by the row that makes the sink
+sync (once per ``log.fsync_interval`` at the defaults, a batch of rows each time), by the first
+row of a session (its file opens at once), by an end, and after ``MAX_HOLD`` s of rows in any
+case. What a power cut can cost is unchanged (``fsync_interval``); a crash of the process
+itself can lose the rows held, at most that long.
+
 Secondary sinks (``log.sinks`` after the first) each get a writer of their own, a *follower*
 of the primary's: it is handed each row and each end only after the primary's sink carried
 it out, through its own bounded queue, so it can read the row from the primary's file and can
@@ -20,6 +27,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import logging
+import math
 import threading
 from typing import Any
 
@@ -38,6 +46,8 @@ log = logging.getLogger("companion.writer")
 
 MAV_SEVERITY_ERROR = 3
 MAV_SEVERITY_NOTICE = 5
+MAX_HOLD = 1.0
+"""Longest time (s of row time) a row waits in the queue before the thread is woken for it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +90,11 @@ class Writer:
         self.notify: StatusNotifier = notify or (lambda text, severity: None)
         self._queue: collections.deque[_Write | _End] = collections.deque()
         self._pending = 0
+        self._ready = False  # the thread has something to do now (else rows are held)
+        self._wake_at = -math.inf  # row time from which a queued row wakes the thread
+        self._held_since: float | None = None  # row time of the oldest row held
+        self._queued_session: Session | None = None
+        self.wakes = 0  # times the thread was woken with work
         self._cond = threading.Condition()
         self._stopping = False
         self._thread: threading.Thread | None = None
@@ -114,7 +129,14 @@ class Writer:
                 return False
             self._queue.append(_Write(session, row))
             self._pending += 1
-            self._cond.notify()
+            if self._held_since is None:
+                self._held_since = row.monotonic
+            if (row.monotonic >= self._wake_at or session is not self._queued_session
+                    or row.monotonic - self._held_since >= MAX_HOLD
+                    or self._pending >= self.max_pending // 2):
+                self._ready = True
+                self._cond.notify()
+            self._queued_session = session
         return True
 
     def end(self, session: Session, reason: str, metadata: dict[str, Any]) -> None:
@@ -125,6 +147,7 @@ class Writer:
             return
         with self._cond:
             self._queue.append(command)
+            self._ready = True
             self._cond.notify()
 
     # --- thread -----------------------------------------------------------------------------------
@@ -143,21 +166,34 @@ class Writer:
     def _run(self) -> None:
         while True:
             with self._cond:
-                while not self._queue and not self._stopping:
+                while not self._ready and not self._stopping:
                     self._cond.wait()
-                if not self._queue:
+                if not self._queue and self._stopping:
                     return
-                command = self._queue.popleft()
-                if isinstance(command, _Write):
-                    self._pending -= 1
-                    if self._pending < self.max_pending // 2:
-                        self._queue_full_logged = False
-            try:
-                self._handle(command)
-            except Exception:  # a sink bug must not kill the writer: the next file may work
-                log.exception("sink error")
-                self._open = None
-                self.file = None
+                batch = list(self._queue)
+                self._queue.clear()
+                self._pending = 0
+                self._ready = False
+                self._held_since = None
+                self._queue_full_logged = False
+                self.wakes += 1
+            for command in batch:
+                try:
+                    self._handle(command)
+                except Exception:  # a sink bug must not kill the writer: the next file may work
+                    log.exception("sink error")
+                    self._open = None
+                    self.file = None
+            due = self._sync_due()
+            with self._cond:
+                self._wake_at = due
+
+    def _sync_due(self) -> float:
+        """Row time from which a row is handed over at once: when the sink's next write syncs
+        (``-inf``, every row, for a sink that does not say or has no file open)."""
+        sync_due = getattr(self.sink, "sync_due", None)  # a duck-typed sink may lack it
+        due = sync_due() if sync_due is not None and self._open is not None else None
+        return -math.inf if due is None else due
 
     def stop(self, timeout: float = 1.5) -> bool:
         """Drain the queue, close the file, shut the sink down and stop it; False if the disk

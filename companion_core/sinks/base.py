@@ -147,6 +147,12 @@ class Sink(abc.ABC):
     def write(self, row: Row) -> None:
         """Store one complete row; raises DiskFullError/SinkError after closing the file."""
 
+    def sync_due(self) -> float | None:
+        """Row time (``Row.monotonic``) from which the next ``write`` makes the file durable;
+        rows before it may be handed over in one batch with that one. None (the default):
+        every row is wanted at once."""
+        return None
+
     @abc.abstractmethod
     def close(self, reason: str, metadata: dict[str, Any] | None = None) -> None:
         """Finish the current file (no-op without one); ``metadata`` updates the sidecar."""

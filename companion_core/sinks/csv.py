@@ -619,6 +619,10 @@ class CsvSink(Sink):
         if row.monotonic - self._last_sync >= self.fsync_interval:
             self._sync(row.monotonic)
 
+    def sync_due(self) -> float | None:
+        """The row time of the next fsync (``fsync_interval`` after the last one)."""
+        return self._last_sync + self.fsync_interval if self._fd is not None else None
+
     def _sync(self, now: float) -> None:
         assert self._fd is not None
         try:

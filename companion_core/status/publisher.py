@@ -1,9 +1,10 @@
 """The status publisher: an ``on_tick`` hook of the runner that keeps ``status.json`` current.
 
-The hook itself only compares two floats and, once per interval, sets an event: a small thread
-of its own builds the document from :meth:`Runner.status` and writes the file, so the row loop
-never waits for it. The publishing is driven by the row loop, so a hung loop stops updating the
-file and readers see it go stale (as the systemd watchdog would).
+The hook itself only counts the ticks: a small thread of its own wakes once per interval (half
+a row period off the row deadlines), builds the document from :meth:`Runner.status` and writes
+the file, so the row loop never waits for it. It publishes only when the row loop ticked since
+the last document, so a hung loop stops updating the file and readers see it go stale (as the
+systemd watchdog would).
 
 A second `companion log` of the same user would write the same file: the first holds an
 ``flock`` on ``status.lock`` beside it, and the second publishes nothing (and says so once)
@@ -26,6 +27,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from companion_core.clock import SYSTEM_CLOCK
 from companion_core.runner.core import Runner, RunnerStatus, SensorStatus, TickInfo
 from companion_core.sinks.files import list_logs
 from companion_core.status.channel import (
@@ -133,7 +135,8 @@ class StatusPublisher:
         self.simulated = simulated
         self.threaded = threaded
         self.published = 0
-        self._due: float | None = None
+        self._due: float | None = None  # the next document's tick (threaded=False)
+        self._ticks = 0  # row-loop ticks seen (threaded): the thread publishes while it grows
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -149,25 +152,34 @@ class StatusPublisher:
     # --- the hook ------------------------------------------------------------------------------
 
     def on_tick(self, tick: TickInfo) -> None:
-        if not self.enabled or (self._due is not None and tick.monotonic < self._due):
+        if not self.enabled:
             return
-        self._due = tick.monotonic + self.interval
         if not self.threaded:
-            self.publish()
+            if self._due is None or tick.monotonic >= self._due:
+                self._due = tick.monotonic + self.interval
+                self.publish()
             return
+        self._ticks += 1
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name="status-publisher",
                                             daemon=True)
             self._thread.start()
-        self._wake.set()
 
     def _run(self) -> None:
-        while True:
-            self._wake.wait()
-            self._wake.clear()
-            if self._stop.is_set():
-                return
-            self.publish()
+        """Publish every ``interval`` s, half a row period off the row deadlines (when the
+        other threads are asleep, so this one never waits for the interpreter lock), and only
+        while the row loop ticks: a hung loop stops the updates."""
+        published = 0
+        due = time.monotonic()
+        while not self._stop.wait(max(0.0, due - time.monotonic())):
+            if self._ticks != published:
+                published = self._ticks
+                self.publish()
+            now = time.monotonic()
+            due = max(due + self.interval, now + self.interval / 2)
+            schedule = self.runner.schedule
+            if schedule.started and self.runner.clock is SYSTEM_CLOCK:
+                due = schedule.nearest(due, -schedule.period / 2)
 
     # --- writing -------------------------------------------------------------------------------
 

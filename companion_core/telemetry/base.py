@@ -6,8 +6,8 @@ waits on it: ``snapshot()`` and ``status()`` return at once.
 
 Optional parts a source may offer (the defaults say "not offered"): groups that appear while it
 runs (``column_generation`` changes, ``columns()`` then lists them), the end of a recording
-(``finished``), a UTC time reference (``time_reference``) and link-quality counters
-(``link_quality``). The runner decides what to do with them: a new file, the end of the run, the
+(``finished``), a UTC time reference (``time_reference``), link-quality counters
+(``link_quality``) and reading in step with the rows (``follow_rows``). The runner decides what to do with them: a new file, the end of the run, the
 ``utc`` column, the sidecar.
 """
 
@@ -16,11 +16,14 @@ from __future__ import annotations
 import abc
 import dataclasses
 import enum
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict
 
 from companion_core.readings import Column
+
+if TYPE_CHECKING:
+    from companion_core.runner.schedule import RowSchedule
 
 
 class LinkState(enum.StrEnum):
@@ -119,6 +122,10 @@ class TelemetrySource(abc.ABC):
 
     def send_named_values(self, values: dict[str, float]) -> None:  # noqa: B027
         """Forward sensor values to the ground station (NAMED_VALUE_FLOAT); default: nothing."""
+
+    def follow_rows(self, schedule: RowSchedule) -> None:  # noqa: B027
+        """The row loop's deadlines (given before ``start()``), for a source that reads in
+        batches to read just before each row rather than more often; default: ignored."""
 
     def column_generation(self) -> int:
         """Changes whenever ``columns()`` changed (a group appeared); default: never."""

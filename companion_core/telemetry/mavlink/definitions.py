@@ -14,6 +14,7 @@ import dataclasses
 import functools
 import logging
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 
@@ -61,14 +62,24 @@ def field_definitions(dialect: ModuleType) -> Definitions:
     """Every message field of ``dialect`` as its XML defines it, includes followed.
 
     Empty (with one warning) when the XML is not installed: the values are then written as
-    they come, without the "unknown" rules that only the XML declares.
+    they come, without the "unknown" rules that only the XML declares. Kept once read (the
+    descriptions of every field: a few MiB); the service reads :func:`iter_definitions` once
+    instead and keeps only what it derives.
     """
+    found: Definitions = {}
+    for definition in iter_definitions(dialect):
+        found.setdefault(definition.message, {})[definition.name] = definition
+    return found
+
+
+def iter_definitions(dialect: ModuleType) -> Iterator[FieldDefinition]:
+    """The fields of every message of ``dialect``'s XML, includes followed, read as a stream
+    (each message's elements dropped once read, so a whole tree is never in memory)."""
     start = xml_path(dialect)
     if not start.is_file():
         log.warning("the MAVLink definitions %s are not installed with pymavlink: values that "
                     "mean 'unknown' (UINT16_MAX, -1...) are written as numbers", start)
-        return {}
-    found: Definitions = {}
+        return
     pending, seen = [start], set()
     while pending:
         path = pending.pop(0)
@@ -78,19 +89,31 @@ def field_definitions(dialect: ModuleType) -> Definitions:
         if len(seen) > MAX_INCLUDES:
             raise ValueError(f"{start}: more than {MAX_INCLUDES} included files (an include loop?)")
         try:
-            root = ET.parse(path).getroot()
+            fields = list(_read_file(path, pending))
         except (OSError, ET.ParseError) as exc:
             log.warning("cannot read the MAVLink definitions %s: %s", path, exc)
             continue
-        pending += [path.parent / (item.text or "").strip() for item in root.iter("include")]
-        for message in root.iter("message"):
-            name = message.get("name", "")
-            fields = found.setdefault(name, {})
-            for field in message.iter("field"):
-                field_name = field.get("name", "")
-                fields[field_name] = FieldDefinition(
-                    message=name, name=field_name, type=field.get("type", ""),
+        yield from fields
+
+
+def _read_file(path: Path, includes: list[Path]) -> Iterator[FieldDefinition]:
+    """The fields of one XML file; its ``<include>`` files are appended to ``includes``."""
+    depth = 0
+    for event, element in ET.iterparse(path, events=("start", "end")):
+        if event == "start":
+            depth += 1
+            continue
+        depth -= 1
+        if element.tag == "include":
+            includes.append(path.parent / (element.text or "").strip())
+        elif element.tag == "message":
+            name = element.get("name", "")
+            for field in element.iter("field"):
+                yield FieldDefinition(
+                    message=name, name=field.get("name", ""), type=field.get("type", ""),
                     invalid=field.get("invalid"),
                     description=" ".join("".join(field.itertext()).split()),
                 )
-    return found
+            element.clear()
+        elif element.tag in ("enum", "entry", "param") and depth <= 2:
+            element.clear()  # enums are not needed here: dropped as soon as read

@@ -37,7 +37,7 @@ from collections.abc import Iterable
 from types import ModuleType
 from typing import Literal
 
-from companion_core.telemetry.mavlink.definitions import FieldDefinition, field_definitions
+from companion_core.telemetry.mavlink.definitions import FieldDefinition, iter_definitions
 
 Scope = Literal["value", "each", "all", "first"]
 """``value``: a scalar equals it; ``each``: an array element equals it (that element only);
@@ -206,17 +206,23 @@ def from_description(definition: FieldDefinition) -> Sentinel | None:
 # --- per message -----------------------------------------------------------------------------
 
 
-@functools.cache
 def message_sentinels(dialect: ModuleType, message: str) -> tuple[Sentinel, ...]:
     """The "unknown" rules of ``message``'s fields, in definition order."""
-    rules = []
-    for definition in field_definitions(dialect).get(message, {}).values():
+    return dialect_sentinels(dialect).get(message, ())
+
+
+@functools.cache
+def dialect_sentinels(dialect: ModuleType) -> dict[str, tuple[Sentinel, ...]]:
+    """Message -> the "unknown" rules of its fields, for every message of ``dialect``: one
+    streaming pass over its XML that keeps the rules only (not the definitions)."""
+    rules: dict[str, list[Sentinel]] = {}
+    for definition in iter_definitions(dialect):
         rule = from_attribute(definition, dialect)
         if rule is None and definition.invalid is None:
             rule = from_description(definition)
         if rule is not None:
-            rules.append(rule)
-    return tuple(rules)
+            rules.setdefault(definition.message, []).append(rule)
+    return {message: tuple(found) for message, found in rules.items()}
 
 
 def markdown_table(dialect: ModuleType, messages: Iterable[str]) -> str:

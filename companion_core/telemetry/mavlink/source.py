@@ -29,6 +29,7 @@ from typing import Any
 
 from companion_core.clock import SYSTEM_CLOCK, Clock
 from companion_core.readings import Column
+from companion_core.runner.schedule import LINK_LEAD, RowSchedule
 from companion_core.telemetry.base import (
     Latest,
     LinkState,
@@ -76,8 +77,9 @@ MAV_STATE_ACTIVE = 4
 BATCH_WAIT = 0.05
 """After a small read, wait this long (s) so the next read takes a batch: a 115200-baud link
 then costs one read per 50 ms instead of one per packet (the dominant CPU cost of a live link;
-at 20 ms the rover profile cost 0.4-0.5 % of a core more, see docs/performance.md). A value reaches
-the latest-value table at most this much later: a quarter of the default row period."""
+at 20 ms the rover profile cost 0.4-0.5 % of a core more, see docs/performance.md). Once the
+link is settled and a row loop runs, reads follow the rows instead (``follow_rows``): one per
+row, ``LINK_LEAD`` before it."""
 BUSY_READ = 2048
 """A read of at least this many bytes (half the kernel's 4 KiB tty buffer) means a busy link:
 then wait only BUSY_WAIT, so a saturated 921600-baud UART is drained before it overruns."""
@@ -294,6 +296,7 @@ class MavlinkSource(TelemetrySource):
         self._stop = threading.Event()
         self._replay_done = threading.Event()
         self._wake: tuple[int, int] | None = None
+        self._rows: RowSchedule | None = None  # the row loop's deadlines (follow_rows)
         self._feed_parser: Any = None
         self.opened_at: float | None = None
         """Monotonic time the link was last opened."""
@@ -728,15 +731,18 @@ class MavlinkSource(TelemetrySource):
         unparsed, silent_since = 0, clock.monotonic()  # bytes since the last valid frame
         no_frames = no_frame_hint(self.options.baud, self._endpoint.kind == "serial")
         replay = link if isinstance(link, TlogLink) else None
+        last_read = clock.monotonic()
         while not self._stop.is_set():
             counters["wakeups"] += 1
             now = clock.monotonic()
+            # in step with the rows, timers due before the next read are served now
+            slack = self._row_slack()
             timeout = MAX_WAIT
             if link.writable:
-                if now >= next_heartbeat:
+                if now + slack >= next_heartbeat:
                     self._send_heartbeat()
-                    next_heartbeat = now + HEARTBEAT_PERIOD
-                if self.options.status_text and now >= next_status:
+                    next_heartbeat = max(next_heartbeat + HEARTBEAT_PERIOD, now + slack)
+                if self.options.status_text and now + slack >= next_status:
                     if self._tracker.locked:
                         self._send(self._tx.statustext_encode(
                             self._status_severity, _status_bytes(self._status_line)
@@ -744,7 +750,7 @@ class MavlinkSource(TelemetrySource):
                     next_status = now + self.options.status_text_interval
                 self._drain_outbox()
                 self._serve_requests(now)
-                if now >= next_watchdog:
+                if now + slack >= next_watchdog:
                     self._watchdog(now)
                     next_watchdog = now + WATCHDOG_PERIOD
                 timeout = min(MAX_WAIT, max(0.0, next_heartbeat - now))
@@ -774,9 +780,45 @@ class MavlinkSource(TelemetrySource):
                         and self._last_error != no_frames):
                     self._note_error(no_frames)
             if link.writable:
-                self._stop.wait(BATCH_WAIT if len(data) < BUSY_READ else BUSY_WAIT)
+                self._stop.wait(self._batch_wait(len(data), now, now - last_read))
+            last_read = now
         # the wake byte is left in the pipe: it is only ever written to end this loop
         return delivered
+
+    def follow_rows(self, schedule: RowSchedule) -> None:
+        """Read in step with the row loop's deadlines (see :meth:`_batch_wait`)."""
+        self._rows = schedule
+
+    def _in_step(self) -> bool:
+        """Reads follow the rows once the link is settled: the autopilot locked onto and no
+        stream request waiting for its answer (those are served every ``BATCH_WAIT``)."""
+        rows = self._rows
+        return (rows is not None and rows.started and self._tracker.locked
+                and self._requests.idle)
+
+    def _row_slack(self) -> float:
+        """How early a timer (heartbeat, STATUSTEXT, watchdog) may be served: by half a row
+        period when reads follow the rows, so it rides on a read instead of a wake-up."""
+        return self._rows.period / 2 if self._rows is not None and self._in_step() else 0.0
+
+    def _batch_wait(self, size: int, now: float, since: float) -> float:
+        """Seconds to wait after a read of ``size`` bytes, ``since`` s after the one before.
+
+        A busy link (a read of ``BUSY_READ`` or more) is read again after ``BUSY_WAIT``. In step
+        with the rows, the next read is ``LINK_LEAD`` before the next row: one wake-up per row,
+        values at most that old in it; but never so late that more than half of ``BUSY_READ``
+        would pile up at the measured byte rate (a UART's buffer must not overrun). Otherwise
+        (settling, or no row loop) ``BATCH_WAIT``.
+        """
+        if size >= BUSY_READ:
+            return BUSY_WAIT
+        if not self._in_step():
+            return BATCH_WAIT
+        assert self._rows is not None
+        wait = self._rows.next_after(now + BUSY_WAIT, LINK_LEAD) - now
+        if since > 0:
+            wait = min(wait, BUSY_READ / 2 / (size / since))
+        return max(wait, BUSY_WAIT)
 
     def _count_sender(self, system: int, component: int, seq: int) -> None:
         """One frame from ``system``/``component`` with sequence number ``seq``: frames and

@@ -309,8 +309,11 @@ class MPR(Sensor):
     extra_addresses: ClassVar[tuple[int, ...]] = EXTRA_ADDRESSES
     Reading = MPRReading
     Options = MPROptions
-    # The chip converts on demand in ~5 ms; 10 Hz suits barometric altitude logging.
-    default_period: ClassVar[float] = 0.1
+    # The chip converts on demand in ~5 ms, so any period works; 1 s, as for the other
+    # environmental chips, keeps its conversion wait inside their shared wake-up (10 Hz, the
+    # former default, read it twice per 5 Hz row: one reading in two was never written, and it
+    # alone cost a third of the service's wake-ups). Set `period` per device for faster rows.
+    default_period: ClassVar[float] = 1.0
     clock_stretching: ClassVar[bool] = False
     # identification sends the output measurement command AA 00 00, after the precheck
     identify_writes: ClassVar[bool] = True
