@@ -7,8 +7,8 @@ waits on it: ``snapshot()`` and ``status()`` return at once.
 Optional parts a source may offer (the defaults say "not offered"): groups that appear while it
 runs (``column_generation`` changes, ``columns()`` then lists them), the end of a recording
 (``finished``), a UTC time reference (``time_reference``), link-quality counters
-(``link_quality``) and reading in step with the rows (``follow_rows``). The runner decides what to do with them: a new file, the end of the run, the
-``utc`` column, the sidecar.
+(``link_quality``) and reading in step with the rows (``follow_rows``). The runner decides
+what to do with them: a new file, the end of the run, the ``utc`` column, the sidecar.
 """
 
 from __future__ import annotations
