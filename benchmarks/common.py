@@ -34,7 +34,7 @@ PYTHON = sys.executable
 COMPANION = str(Path(sys.executable).with_name("companion"))
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 RESULT_SCHEMA = 1
-PACKAGES = ("companion-core", "pymavlink", "fastcrc", "pydantic", "pydantic-settings", "typer",
+PACKAGES = ("companion-core", "pymavlink", "fastcrc", "pydantic", "typer",
             "rich", "pluggy", "smbus2", "lxml", "numpy")
 
 

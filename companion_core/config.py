@@ -1,4 +1,4 @@
-"""The service's configuration: one pydantic-settings model, four sources.
+"""The service's configuration: one pydantic model, four sources.
 
 Precedence, lowest first: the defaults below < a TOML file < environment variables
 ``COMPANION_<SECTION>__<KEY>`` < command-line flags. The file is ``--config PATH``, else
@@ -15,9 +15,9 @@ with status 2 instead of a traceback.
 
 from __future__ import annotations
 
-import contextvars
 import dataclasses
 import difflib
+import json
 import math
 import os
 import textwrap
@@ -37,15 +37,6 @@ from pydantic import (
     ValidationError,
     field_validator,
     model_validator,
-)
-from pydantic.fields import FieldInfo
-from pydantic_settings import (
-    BaseSettings,
-    EnvSettingsSource,
-    InitSettingsSource,
-    PydanticBaseSettingsSource,
-    SettingsConfigDict,
-    SettingsError,
 )
 
 from companion_core import plugin_names
@@ -326,52 +317,14 @@ class SinksSettings(BaseModel):
 # --- the whole model --------------------------------------------------------------------------
 
 
-_SOURCES: contextvars.ContextVar[tuple[PydanticBaseSettingsSource, ...] | None] = (
-    contextvars.ContextVar("companion_config_sources", default=None)
-)
-
-
-class Settings(BaseSettings):
-    """The effective configuration of `companion log`."""
-
-    model_config = SettingsConfigDict(
-        env_prefix=ENV_PREFIX,
-        env_nested_delimiter=ENV_NESTED,
-        extra="forbid",
-        validate_default=True,
-    )
+class Settings(Section):
+    """The effective configuration of `companion log` (:func:`load_config` builds it)."""
 
     mavlink: MavlinkOptions = Field(default_factory=MavlinkOptions)
     i2c: I2CSettings = Field(default_factory=I2CSettings)
     sensors: SensorsSettings = Field(default_factory=SensorsSettings)
     log: LogSettings = Field(default_factory=LogSettings)
     sinks: SinksSettings = Field(default_factory=lambda: SinksSettings())
-
-    @classmethod
-    def settings_customise_sources(
-        cls,
-        settings_cls: type[BaseSettings],
-        init_settings: PydanticBaseSettingsSource,
-        env_settings: PydanticBaseSettingsSource,
-        dotenv_settings: PydanticBaseSettingsSource,
-        file_secret_settings: PydanticBaseSettingsSource,
-    ) -> tuple[PydanticBaseSettingsSource, ...]:
-        bound = _SOURCES.get()
-        return bound if bound is not None else (init_settings, env_settings)
-
-
-class _DictSource(PydanticBaseSettingsSource):
-    """An already parsed TOML document as a settings source."""
-
-    def __init__(self, settings_cls: type[BaseSettings], data: dict[str, Any]) -> None:
-        super().__init__(settings_cls)
-        self.data = data
-
-    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:
-        return self.data.get(field_name), field_name, False
-
-    def __call__(self) -> dict[str, Any]:
-        return dict(self.data)
 
 
 # --- errors -----------------------------------------------------------------------------------
@@ -614,19 +567,13 @@ def load_config(
              for data in (file_data, nested) for p in _bools_for_numbers(Settings, data)]
     if typed:
         raise ConfigError(typed)
-    env_source = _ScopedEnvSource(Settings, env)
-    sources = (InitSettingsSource(Settings, nested), env_source, _DictSource(Settings, file_data))
-    token = _SOURCES.set(sources)
+    env_data, bad_env = environment_values(env)
+    if bad_env:
+        raise ConfigError(bad_env)
     try:
-        settings = Settings()
+        settings = Settings.model_validate(deep_update(file_data, env_data, nested))
     except ValidationError as exc:
         raise ConfigError(problems_of(exc, origins=origins)) from None
-    except SettingsError:
-        raise ConfigError(env_source.problems() or [Problem(
-            "", "an environment variable COMPANION_<SECTION>__<KEY> could not be read",
-            origin="environment")]) from None
-    finally:
-        _SOURCES.reset(token)
     infinite = [dataclasses.replace(p, origin=origins.of(p.path))
                 for p in _non_finite(settings)]
     if infinite:
@@ -722,46 +669,89 @@ def _non_finite_in(value: Any, path: str) -> list[Problem]:
     return []
 
 
-class _ScopedEnvSource(EnvSettingsSource):
-    """The environment source, reading a given mapping instead of the process environment.
+def environment_values(environ: Mapping[str, str]) -> tuple[dict[str, Any], list[Problem]]:
+    """The settings ``COMPANION_<SECTION>__<KEY>`` variables give, as nested tables (names in
+    any case, keys lower case), and one problem per value that could not be read.
 
-    A list may be written as JSON (``[1, 3]``) or plainly, comma-separated (``1,3``); any other
-    value that is not valid JSON where JSON is needed is remembered, for :meth:`problems`.
+    A value goes to the field its name leads to: a number or a text stays text (the model
+    converts it); a list, table or section is JSON (``[1, 3]``, ``{"KEY": VALUE}``), and a list
+    may also be written plainly, comma-separated (``1,3``). Keys under a table or an unknown
+    key are kept as they are named, for the model to accept or explain. A whole section
+    (``COMPANION_LOG='{"rate": 5}'``) is overridden by its own keys' variables.
     """
-
-    def __init__(self, settings_cls: type[BaseSettings], environ: Mapping[str, str]) -> None:
-        self._environ = dict(environ)
-        self._bad: list[tuple[str, str, str]] = []  # (key, value, error)
-        super().__init__(settings_cls)
-
-    def _load_env_vars(self) -> Mapping[str, str | None]:
-        return {k.lower(): v for k, v in self._environ.items()}
-
-    def decode_complex_value(self, field_name: str, field: FieldInfo | None, value: Any) -> Any:
-        plain_list = (field is not None and _scalar_kind(field.annotation) == "list"
-                      and isinstance(value, str) and not value.lstrip().startswith("["))
-        if plain_list:  # `1,3`, `1, 3` or a single `1`
-            return [item.strip() for item in value.split(",") if item.strip()]
+    sections: dict[str, Any] = {}
+    nested: dict[str, Any] = {}
+    problems: list[Problem] = []
+    for name, raw in sorted(environ.items()):
+        upper = name.upper()
+        if not upper.startswith(ENV_PREFIX) or name.upper() == ENV_CONFIG_FILE:
+            continue
+        path = upper[len(ENV_PREFIX):].lower().split(ENV_NESTED)
+        if path[0] not in Settings.model_fields or not all(path):
+            continue
+        annotation: Any = Settings
+        for key in path:
+            annotation = _field_annotation(annotation, key)
         try:
-            return super().decode_complex_value(field_name, field, value)
+            value = _decoded(raw, annotation)
         except ValueError as exc:
-            self._bad.append((field_name, str(value), str(exc)))
-            raise
+            problems.append(Problem(
+                ".".join(path), f"not valid JSON ({exc}): write a list as [1, 3] or 1,3 and a "
+                'table as {"KEY": VALUE}', raw, True, f"environment {name}"))
+            continue
+        if len(path) == 1:
+            sections[path[0]] = value
+            continue
+        target = nested
+        for key in path[:-1]:
+            child = target.setdefault(key, {})
+            if not isinstance(child, dict):  # a key below a plain value: the model says so
+                child = target[key] = {}
+            target = child
+        target[path[-1]] = value
+    merged = deep_update({k: v for k, v in sections.items() if isinstance(v, dict)}, nested)
+    merged.update({k: v for k, v in sections.items() if not isinstance(v, dict)})
+    return merged, problems
 
-    def problems(self) -> list[Problem]:
-        """One problem per variable whose value could not be decoded."""
-        found = []
-        for key, value, error in self._bad:
-            names = [n for n, v in self._environ.items()
-                     if v == value and n.upper().startswith(ENV_PREFIX)
-                     and n.lower().split(ENV_NESTED)[-1] in (key.lower(),
-                                                             key.lower().split(ENV_NESTED)[-1])]
-            name = names[0] if names else f"{ENV_PREFIX}...{ENV_NESTED}{key.upper()}"
-            path = ".".join(name.lower().removeprefix(ENV_PREFIX.lower()).split(ENV_NESTED))
-            found.append(Problem(
-                path, f"not valid JSON ({error}): write a list as [1, 3] or 1,3 and a table as "
-                '{"KEY": VALUE}', value, True, f"environment {name}"))
-        return found
+
+def deep_update(base: Mapping[str, Any], *updates: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with each of ``updates`` laid over it in turn, tables merged key by key."""
+    merged = dict(base)
+    for update in updates:
+        for key, value in update.items():
+            below = merged.get(key)
+            if isinstance(below, Mapping) and isinstance(value, Mapping):
+                merged[key] = deep_update(below, value)
+            else:
+                merged[key] = value
+    return merged
+
+
+def _field_annotation(annotation: Any, key: str) -> Any:
+    """The type of ``key`` inside ``annotation`` (a model's field, a table's value), or None
+    when the name leads nowhere known (then the value stays text)."""
+    inner = _inner(annotation) if annotation is not None else None
+    if isinstance(inner, type) and issubclass(inner, BaseModel):
+        field = inner.model_fields.get(key)
+        return field.annotation if field is not None else None
+    if _scalar_kind(annotation) == "dict":
+        return _inner(annotation, 1)
+    return None
+
+
+def _decoded(raw: str, annotation: Any) -> Any:
+    """``raw`` as the field of ``annotation`` takes it from the environment (see above)."""
+    if not raw or annotation is None:
+        return raw
+    kind = _scalar_kind(annotation)
+    if kind == "list" and not raw.lstrip().startswith("["):  # `1,3`, `1, 3` or a single `1`
+        return [item.strip() for item in raw.split(",") if item.strip()]
+    if kind in ("list", "dict", "model"):
+        try:
+            return json.loads(raw)
+        except json.JSONDecodeError as exc:
+            raise ValueError(str(exc)) from None
+    return raw
 
 
 # --- turning pydantic errors into problems ----------------------------------------------------

@@ -14,6 +14,7 @@ the core does not have (or for the overall help), so the core's commands start n
 
 from __future__ import annotations
 
+import importlib
 import importlib.metadata
 import os
 import platform
@@ -23,21 +24,66 @@ from typing import Annotated, Any
 
 import typer
 
-from companion_core.cli import common, plugin_new
-from companion_core.cli import config as config_command
-from companion_core.cli import convert as convert_command
-from companion_core.cli import log as log_command
-from companion_core.cli import logs as logs_command
-from companion_core.cli import plugins as plugins_command
-from companion_core.cli import probe as probe_command
-from companion_core.cli import read as read_command
-from companion_core.cli import service as service_command
-from companion_core.cli import sim_vehicle as sim_vehicle_command
-from companion_core.cli import web as web_command
+from companion_core.cli import common
+
+# The core's commands, imported only when one is run (``companion log`` never imports the
+# others, nor their libraries), in the order of ``companion --help``: name -> (module:object,
+# a command function or a typer app, the short help the overall help shows without importing
+# it; tests/core/test_cli_lazy.py checks each against the command itself).
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "log": ("companion_core.cli.log:log_command", "command",
+            "Log every sensor and the autopilot's telemetry to one CSV per arming."),
+    "convert": ("companion_core.cli.convert:convert", "command",
+                "Convert .tlog files into the CSV files and sidecars `companion log` would "
+                "have written."),
+    "plugins": ("companion_core.cli.plugins:plugins", "command",
+                "List installed plugins: version, sensors with addresses and columns, load "
+                "errors."),
+    "read": ("companion_core.cli.read:read", "command",
+             "Open one sensor and print readings with units, for bench tests."),
+    "probe": ("companion_core.cli.probe:probe", "command",
+              "Find the sensors on the I2C buses and the autopilot on the MAVLink link."),
+    "sim-vehicle": ("companion_core.cli.sim_vehicle:sim_vehicle", "command",
+                    "Run a simulated MAVLink flight controller until Ctrl-C (or record a "
+                    "synthetic tlog)."),
+    "web": ("companion_core.cli.web:web_command", "command",
+            "Serve the live page and the flights (read-only) to a browser."),
+    "logs": ("companion_core.cli.logs:app", "group",
+             "Look at recorded logs: list them, summarize one, plot it, export it."),
+    "config": ("companion_core.cli.config:app", "group",
+               "The configuration file: write a commented default, show the effective "
+               "settings."),
+    "plugin": ("companion_core.cli.plugin_new:app", "group", "Plugin authoring."),
+    "service": ("companion_core.cli.service:app", "group",
+                "Run `companion log` as a systemd service: install, uninstall, status."),
+}
+
+
+def load_command(name: str) -> Any:
+    """The click command of the core's command ``name`` (importing its module)."""
+    target, kind, _ = COMMANDS[name]
+    module, _, attribute = target.partition(":")
+    obj = getattr(importlib.import_module(module), attribute)
+    if kind == "group":
+        group = typer.main.get_group(obj)
+        group.name = name
+        return group
+    single = typer.Typer(add_completion=False)
+    single.command(name)(obj)
+    return typer.main.get_command(single)
+
+
+class RootGroup(common.CompanionGroup):
+    """`companion`: the core's commands as :class:`common.LazyCommand` placeholders until one
+    is run (see ``COMMANDS``)."""
+
+    lazy = COMMANDS
+    loader = staticmethod(load_command)
+
 
 app = typer.Typer(
     name="companion",
-    cls=common.CompanionGroup,
+    cls=RootGroup,
     help="Companion computer for MAVLink vehicles: I2C sensors and telemetry, logged per arming.",
     no_args_is_help=True,
     add_completion=True,
@@ -75,19 +121,6 @@ def companion(
     """Companion computer for MAVLink vehicles: I2C sensors and telemetry, logged per arming."""
 
 
-app.command("log")(log_command.log_command)
-app.command("convert")(convert_command.convert)
-app.add_typer(logs_command.app, name="logs")
-app.add_typer(config_command.app, name="config")
-app.command("plugins")(plugins_command.plugins)
-app.add_typer(plugin_new.app, name="plugin")
-app.command("read")(read_command.read)
-app.command("probe")(probe_command.probe)
-app.add_typer(service_command.app, name="service")
-app.command("sim-vehicle")(sim_vehicle_command.sim_vehicle)
-app.command("web")(web_command.web_command)
-
-
 @app.command("version")
 def version(
     as_json: Annotated[bool, typer.Option("--json", help="One JSON document on stdout")] = False,
@@ -105,7 +138,7 @@ COMMANDS_GROUP = "companion.commands"
 def _core_commands() -> set[str]:
     names = {c.name or (c.callback.__name__ if c.callback else "") for c in
              app.registered_commands}
-    return names | {g.name or "" for g in app.registered_groups}
+    return names | {g.name or "" for g in app.registered_groups} | set(COMMANDS)
 
 
 def add_plugin_commands(argv: Sequence[str], environ: dict[str, str] | None = None) -> None:

@@ -14,20 +14,23 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any, NoReturn, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, NoReturn, TypeVar
 
 import typer
-from pydantic import ValidationError
-from rich.console import Console
-from rich.text import Text
-from typer.core import TyperGroup
+from typer.core import TyperCommand, TyperGroup
 
 from companion_core.errors import CompanionError
-from companion_core.registry import Registry, load_registry
+
+if TYPE_CHECKING:
+    from pydantic import ValidationError
+    from rich.console import Console
+
+    from companion_core.registry import Registry
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -36,7 +39,26 @@ EXIT_UNAVAILABLE = 3
 EXIT_INTERRUPTED = 130
 """128 + SIGINT, as shells report a command stopped with Ctrl-C."""
 
-stderr = Console(stderr=True, highlight=False)
+
+
+@functools.cache
+def _stderr() -> Console:
+    """The console of errors and warnings (rich, imported only when something is printed)."""
+    from rich.console import Console
+
+    return Console(stderr=True, highlight=False)
+
+
+def __getattr__(name: str) -> Any:
+    if name == "stderr":  # `from companion_core.cli.common import stderr`, made when first used
+        return _stderr()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _labelled(label: str, style: str, message: str) -> Any:
+    from rich.text import Text
+
+    return Text.assemble((label, style), " ", message)
 
 # The parser's exceptions live in click, or in typer's own copy of it (typer >= 0.20).
 _parser_errors = sys.modules[typer.BadParameter.__module__]
@@ -50,6 +72,8 @@ ALIASES_ATTRIBUTE = "companion_renamed_options"
 
 
 def registry() -> Registry:
+    from companion_core.registry import load_registry
+
     return load_registry()
 
 
@@ -67,13 +91,13 @@ def one_line(message: str) -> str:
 
 def fail(message: str, status: int = EXIT_ERROR) -> NoReturn:
     """Print ``message`` (plain text, never markup) as a one-line error and exit ``status``."""
-    stderr.print(Text.assemble(("error:", "bold red"), " ", one_line(message)), soft_wrap=True)
+    _stderr().print(_labelled("error:", "bold red", one_line(message)), soft_wrap=True)
     raise typer.Exit(status)
 
 
 def warn(message: str) -> None:
     """Print ``message`` as a one-line warning on stderr."""
-    stderr.print(Text.assemble(("warning:", "yellow"), " ", one_line(message)), soft_wrap=True)
+    _stderr().print(_labelled("warning:", "yellow", one_line(message)), soft_wrap=True)
 
 
 @contextlib.contextmanager
@@ -144,7 +168,8 @@ def command_at(root: Any, args: Sequence[str]) -> tuple[list[str], Any, int]:
         if not subcommands or token == "--":
             break
         if not token.startswith("-"):
-            child = subcommands.get(token)
+            load = getattr(command, "load", None)  # a command imported only when run
+            child = load(token) if load is not None else subcommands.get(token)
             if child is None:
                 break  # the parser reports the unknown command
             command = child
@@ -185,8 +210,8 @@ class _WarningsToStderr(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         try:
             label = "error" if record.levelno >= logging.ERROR else "warning"
-            stderr.print(Text.assemble((f"{label}:", "yellow"), " ",
-                                       one_line(record.getMessage())), soft_wrap=True)
+            _stderr().print(_labelled(f"{label}:", "yellow", one_line(record.getMessage())),
+                            soft_wrap=True)
         except Exception:
             self.handleError(record)
 
@@ -202,14 +227,62 @@ def _usage_text(exc: Any, fallback: str) -> str:
     return message.rstrip(".") + f" (see `{where} --help`)"
 
 
+class LazyCommand(TyperCommand):
+    """A command not imported yet: its name and short help, for the overall help only."""
+
+
 class CompanionGroup(TyperGroup):
     """The `companion` group: one-line errors for bad command lines, exit 130 on Ctrl-C, the
-    library's warnings as one line each, and renamed options' old names accepted."""
+    library's warnings as one line each, and renamed options' old names accepted.
+
+    ``lazy`` (name -> (module:object, ``command`` or ``group``, short help)) lists commands
+    that are imported only when run: until then a :class:`LazyCommand` stands in the help, and
+    ``loader(name)`` makes the real one.
+    """
+
+    lazy: ClassVar[dict[str, tuple[str, str, str]]] = {}
+    loader: ClassVar[Callable[[str], Any] | None] = None
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if not self.lazy:
+            return
+        real = dict(self.commands)
+        stand_in = {name: LazyCommand(name=name, help=short)
+                    for name, (_, _, short) in self.lazy.items() if name not in real}
+        # the order of the help: commands, then groups, each the core's first
+        ordered: dict[str, Any] = {}
+        for group in (False, True):
+            ordered.update({n: c for n, c in stand_in.items() if (self.lazy[n][1] == "group")
+                            is group})
+            ordered.update({n: c for n, c in real.items() if hasattr(c, "commands") is group})
+        self.commands = ordered
+
+    def load(self, name: str) -> Any:
+        """The command ``name``, imported now if it was a stand-in (None: no such command)."""
+        command = self.commands.get(name)
+        if isinstance(command, LazyCommand) and self.loader is not None:
+            command = self.commands[name] = self.loader(name)
+        return command
+
+    def load_all(self) -> None:
+        """Import every command (the reference documentation walks them all)."""
+        for name in list(self.commands):
+            self.load(name)
+
+    def resolve_command(self, ctx: Any, args: list[str]) -> Any:
+        if args:
+            self.load(args[0])
+        return super().resolve_command(ctx, args)
 
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
              complete_var: str | None = None, standalone_mode: bool = True,
              **extra: Any) -> Any:
-        argv = rewrite_aliases(self, sys.argv[1:] if args is None else args)
+        argv = list(sys.argv[1:] if args is None else args)
+        first = next((token for token in argv if not token.startswith("-")), None)
+        if first is not None:
+            self.load(first)  # its renamed options are rewritten below
+        argv = rewrite_aliases(self, argv)
         handler = _WarningsToStderr()
         library = logging.getLogger("companion")
         library.addHandler(handler)
@@ -223,13 +296,13 @@ class CompanionGroup(TyperGroup):
             else:
                 path, _, _ = command_at(self, argv)
                 where = " ".join([prog_name or self.name or "companion", *path])
-                stderr.print(Text.assemble(("error:", "bold red"), " ", _usage_text(exc, where)),
-                             soft_wrap=True)
+                _stderr().print(_labelled("error:", "bold red", _usage_text(exc, where)),
+                                soft_wrap=True)
             status = getattr(exc, "exit_code", EXIT_USAGE)
         except ClickException as exc:
-            stderr.print(Text.assemble(("error:", "bold red"), " ",
-                                       one_line(exc.format_message())),  # type: ignore[attr-defined]
-                         soft_wrap=True)
+            _stderr().print(_labelled("error:", "bold red",
+                                      one_line(exc.format_message())),  # type: ignore[attr-defined]
+                            soft_wrap=True)
             status = getattr(exc, "exit_code", EXIT_ERROR)
         except _ABORTS:
             status = EXIT_INTERRUPTED

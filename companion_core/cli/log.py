@@ -20,15 +20,16 @@ import sys
 import threading
 from pathlib import Path
 from types import FrameType
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.logging import RichHandler
 
 from companion_core.cli.common import EXIT_ERROR, EXIT_INTERRUPTED, EXIT_USAGE, fail, registry
 from companion_core.config import ConfigError, check_plugins, load_config
 from companion_core.errors import CompanionError
+
+if TYPE_CHECKING:
+    from rich.console import Console
 
 log = logging.getLogger("companion")
 
@@ -57,6 +58,8 @@ def setup_logging(verbose: bool, console: Console | None) -> logging.Handler:
             logger.removeHandler(old)
     handler: logging.Handler
     if console is not None:
+        from rich.logging import RichHandler  # the live view's terminal only
+
         handler = RichHandler(console=console, show_path=False, markup=False,
                               rich_tracebacks=False)
         handler.setFormatter(logging.Formatter("%(message)s"))
@@ -177,7 +180,11 @@ def log_command(
             fail(f"--sim-schedule: {exc}", EXIT_USAGE)
 
     live = sys.stdout.isatty()
-    console = Console() if live else None
+    console = None
+    if live:  # a terminal: the live view (rich); a service's stdout is never one
+        from rich.console import Console
+
+        console = Console()
     handler = setup_logging(verbose, console if live and sys.stderr.isatty() else None)
     stop = threading.Event()
     received: list[int] = []
@@ -204,7 +211,6 @@ def serve(
 ) -> None:
     """Build the runner and run it until ``stop``, the duration, or an error."""
     from companion_core.runner.build import SIM_SCHEDULE, build
-    from companion_core.runner.view import LiveView, StatusLogger
     from companion_core.sinks.lock import DirectoryLockedError
     from companion_core.status.publisher import attach_status_publisher
     from companion_core.systemd.notify import attach_notifier
@@ -233,9 +239,13 @@ def serve(
     reason = "stopped"
     try:
         if console is not None:
+            from companion_core.runner.view import LiveView
+
             with LiveView(runner, console):
                 reason = runner.run(duration, stop)
         else:
+            from companion_core.runner.status_line import StatusLogger
+
             runner.on_tick.append(StatusLogger(runner, settings.log.status_interval))
             reason = runner.run(duration, stop)
     except KeyboardInterrupt:

@@ -32,7 +32,11 @@ def command_tree(app: typer.Typer | None = None) -> Any:
         from companion_core.cli import app as companion_app
 
         app = companion_app
-    return typer.main.get_command(app)
+    tree = typer.main.get_command(app)
+    load_all = getattr(tree, "load_all", None)  # the commands imported only when run
+    if load_all is not None:
+        load_all()
+    return tree
 
 
 def walk(command: Any, path: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], Any]]:

@@ -15,7 +15,7 @@ not hold the bus meanwhile: the drivers see the bus through :class:`WorkerBus`, 
 (:meth:`BusWorker.wait`). Transfers stay serialized, since everything runs on the worker's
 thread, and a faulty chip's long waits cannot starve a 10 Hz sensor on the same bus.
 
-Wake-ups: with a :class:`~companion_core.runner.schedule.RowSchedule`, a slot whose period is a
+Wake-ups: with a :class:`~companion_core.schedule.RowSchedule`, a slot whose period is a
 whole number of row periods is read ``BUS_LEAD`` before the nearest row deadline, so the
 sensors of a bus fall due together and are served in one wake-up of the thread, just before
 the row that writes their values. Those due together are stepped shortest wait first (each
@@ -36,8 +36,8 @@ from companion_core.bus.scan import ScanMemory, scan_bus
 from companion_core.clock import Clock
 from companion_core.errors import CompanionError
 from companion_core.runner.health import Backoff, Health
-from companion_core.runner.schedule import BUS_LEAD, RowSchedule
 from companion_core.runner.sensors import SensorSlot
+from companion_core.schedule import BUS_LEAD, RowSchedule
 from companion_core.sensor import DeviceInfo, Sensor
 
 log = logging.getLogger("companion.bus")

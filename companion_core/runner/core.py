@@ -37,10 +37,10 @@ from companion_core.runner.metadata import (
     system_clock_synchronized,
 )
 from companion_core.runner.policy import Policy, RowState
-from companion_core.runner.schedule import RowSchedule
 from companion_core.runner.sensors import SensorSlot
 from companion_core.runner.timebase import TimeKeeper
 from companion_core.runner.writer import Writer
+from companion_core.schedule import RowSchedule
 from companion_core.sensor import DeviceInfo, Sensor, instance_group
 from companion_core.sinks.base import Row, Session, Sink, SinkFile
 from companion_core.state import StateDirectory, sensor_key

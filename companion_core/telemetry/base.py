@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict
 from companion_core.readings import Column
 
 if TYPE_CHECKING:
-    from companion_core.runner.schedule import RowSchedule
+    from companion_core.schedule import RowSchedule
 
 
 class LinkState(enum.StrEnum):

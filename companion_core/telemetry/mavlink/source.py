@@ -29,7 +29,7 @@ from typing import Any
 
 from companion_core.clock import SYSTEM_CLOCK, Clock
 from companion_core.readings import Column
-from companion_core.runner.schedule import LINK_LEAD, RowSchedule
+from companion_core.schedule import LINK_LEAD, RowSchedule
 from companion_core.telemetry.base import (
     Latest,
     LinkState,

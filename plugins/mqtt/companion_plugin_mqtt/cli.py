@@ -12,7 +12,6 @@ from types import FrameType
 from typing import Annotated
 
 import typer
-from pydantic import ValidationError
 
 app = typer.Typer(help="The ground side of a fleet: what the vehicles publish over MQTT.",
                   no_args_is_help=True)
@@ -57,6 +56,8 @@ def mirror(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging")] = False,
 ) -> None:
     """Subscribe to the vehicles' logs and rebuild each one (CSV and sidecar) byte for byte."""
+    from pydantic import ValidationError
+
     from companion_plugin_mqtt.mirror import Mirror
     from companion_plugin_mqtt.options import BrokerOptions
 

@@ -11,13 +11,15 @@ from __future__ import annotations
 import importlib.metadata
 import logging
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from companion_core.sinks.base import Row, Session, Sink, SinkError, SinkFile, StatusNotifier
 from companion_core.sinks.files import list_logs
-from companion_plugin_mqtt.delivery import Publisher
 from companion_plugin_mqtt.options import MqttOptions
 from companion_plugin_mqtt.topics import default_vehicle_id
+
+if TYPE_CHECKING:
+    from companion_plugin_mqtt.delivery import Publisher
 
 log = logging.getLogger("companion.mqtt")
 
@@ -46,6 +48,9 @@ class MqttSink(Sink):
         self._file: SinkFile | None = None
 
     def start(self) -> None:
+        # paho and the delivery thread only for a run that publishes (not every `companion log`)
+        from companion_plugin_mqtt.delivery import Publisher
+
         self.directory.mkdir(parents=True, exist_ok=True)
         self.publisher = Publisher(
             self.directory, self.options, vehicle=self.vehicle, rate=self.settings.rate,
