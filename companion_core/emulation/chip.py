@@ -16,6 +16,7 @@ import dataclasses
 from typing import ClassVar
 
 from companion_core.clock import Clock, SimClock
+from companion_core.emulation.history import History
 from companion_core.emulation.signals import Signal, as_signal
 
 
@@ -225,7 +226,7 @@ class CommandChip(ChipEmulator):
         super().power_on()
         self._response: bytes | None = None
         self._ready_at = 0.0
-        self.command_log: list[int] = []  # every command word written, accepted or not
+        self.command_log: History = History()  # the command words written, accepted or not
 
     def on_write(self, data: bytes) -> None:
         if not data:

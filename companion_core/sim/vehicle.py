@@ -69,6 +69,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from companion_core.clock import SYSTEM_CLOCK, Clock
+from companion_core.emulation.history import History
 from companion_core.sim.model import HOME, SimFrame, VehicleModel, build_message
 from companion_core.sim.schedule import ArmedSchedule
 from companion_core.sim.uart import resample
@@ -250,7 +251,7 @@ class SimulatedVehicle:
         self._tx_last = 0.0
         self._corrupt = 0
         self._received: deque[Received] = deque(maxlen=RECEIVED_LIMIT)
-        self._requests: list[IntervalRequest] = []
+        self._requests: History = History()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._master: int | None = None

@@ -26,6 +26,7 @@ import math
 from typing import ClassVar
 
 from companion_core.emulation import Nack, RegisterChip, wander
+from companion_core.emulation.history import History
 from companion_plugin_ccs811 import driver as d
 
 APP_START_BUSY_S = d.APP_START_TIME_S
@@ -71,7 +72,7 @@ class CCS811Emulator(RegisterChip):
         self.startup_baseline = bytes(startup_baseline)
         self.zero_samples = zero_samples
         self.sensor_faults = 0
-        self.log: list[str] = []
+        self.log: History = History()
         super().__init__(
             eco2=eco2, tvoc=tvoc, humidity=humidity, temperature=temperature, **values
         )

@@ -22,6 +22,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 from companion_core.emulation import ChipEmulator, Nack, wander
+from companion_core.emulation.history import History
 from companion_core.emulation.signals import Signal
 from companion_plugin_mpr import driver as d
 
@@ -78,8 +79,8 @@ class MPREmulator(ChipEmulator):
         self.counts = 0
         self.saturated = False
         self._busy_until: float | None = None  # end time of the running conversion
-        self.command_log: list[tuple[float, bytes]] = []
-        self.read_log: list[tuple[float, int]] = []
+        self.command_log: History = History()
+        self.read_log: History = History()
 
     # --- conversion --------------------------------------------------------------------------
 

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import os
 import re
-import ssl
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 from pydantic import BaseModel, ByteSize, ConfigDict, Field, field_validator, model_validator
+
+if TYPE_CHECKING:
+    import ssl
 
 TOPIC_WORD = re.compile(r"^[A-Za-z0-9_.-]+$")
 """What a vehicle id may be: one topic level, no wildcard, no separator, nothing to quote."""
@@ -129,6 +131,8 @@ class BrokerOptions(BaseModel):
         """The TLS context: the broker's chain and host name verified unless told otherwise."""
         if not self.use_tls:
             return None
+        import ssl  # only for a broker spoken to over TLS (not in every `companion log`)
+
         context = ssl.create_default_context(
             cafile=str(self.ca_file) if self.ca_file is not None else None)
         context.check_hostname = not self.tls_insecure

@@ -38,6 +38,7 @@ import math
 from typing import ClassVar
 
 from companion_core.emulation import Nack, SensirionChip, wander
+from companion_core.emulation.history import History
 from companion_plugin_scd4x import driver as d
 
 SEA_LEVEL_HPA = 1013.25
@@ -145,7 +146,7 @@ class SCD4xEmulator(SensirionChip):
         self.ambient_pressure = d.AMBIENT_PRESSURE_DEFAULT_HPA
         self.pressure_compensation = False  # True once set_ambient_pressure overrides altitude
         self.mode = "idle"  # idle | periodic | low_power
-        self.history: list[CommandRecord] = []
+        self.history: History = History()
         self._boot_until = self.now() + d.POWER_UP_TIME_S
         self._busy_until = 0.0
         self._busy_with = 0
