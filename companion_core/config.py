@@ -751,7 +751,23 @@ def _decoded(raw: str, annotation: Any) -> Any:
             return json.loads(raw)
         except json.JSONDecodeError as exc:
             raise ValueError(str(exc)) from None
+    if kind is None and _may_be_container(annotation):
+        # a union such as `list[str] | dict[str, str]`: JSON when it is JSON, else the text
+        # for the model to take or explain
+        try:
+            return json.loads(raw)
+        except json.JSONDecodeError:
+            return raw
     return raw
+
+
+def _may_be_container(annotation: Any) -> bool:
+    """True for a union with a list, table or model among its members."""
+    origin = typing.get_origin(annotation)
+    if origin is Annotated:
+        return _may_be_container(typing.get_args(annotation)[0])
+    return origin in (typing.Union, types.UnionType) and any(
+        _scalar_kind(a) in ("list", "dict", "model") for a in typing.get_args(annotation))
 
 
 # --- turning pydantic errors into problems ----------------------------------------------------

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -81,6 +83,62 @@ def test_nested_environment_variables(tmp_path: Path) -> None:
     assert settings.mavlink.named_values.enabled is True
     assert settings.i2c.buses == [1, 3, 4]
     assert int(settings.log.min_free) == 1_000_000_000
+
+
+def test_environment_sections_lists_tables_and_case() -> None:
+    # a whole section as JSON, overridden by its own keys' variables; names in any case
+    settings = load_config(environ={
+        "COMPANION_MAVLINK": '{"baud": 57600, "named_values": {"rate_hz": 2}}',
+        "COMPANION_MAVLINK__BAUD": "921600", "companion_mavlink__named_values__enabled": "1",
+        "COMPANION_I2C__BUSES": "1, 3", "COMPANION_Log__Rate": "4"}).settings
+    assert settings.mavlink.baud == 921600
+    assert settings.mavlink.named_values.enabled and settings.mavlink.named_values.rate_hz == 2
+    assert settings.i2c.buses == [1, 3] and settings.log.rate == 4.0
+    # a field that is a list or a table takes either as JSON
+    channels = "COMPANION_MAVLINK__NAMED_VALUES__CHANNELS"
+    as_list = load_config(environ={channels: '["tmp117.temperature"]'}).settings
+    assert as_list.mavlink.named_values.channels == ["tmp117.temperature"]
+    as_table = load_config(environ={channels: '{"tmp117.temperature": "TEMP"}'}).settings
+    assert as_table.mavlink.named_values.channels == {"tmp117.temperature": "TEMP"}
+    devices = load_config(environ={
+        "COMPANION_SENSORS__DEVICES": '[{"plugin": "tmp117", "address": "0x49"}]'}).settings
+    assert devices.sensors.devices[0].plugin == "tmp117"
+    assert devices.sensors.devices[0].address == 0x49
+
+
+def test_environment_errors_name_the_variable() -> None:
+    with pytest.raises(ConfigError) as raised:
+        load_config(environ={"COMPANION_I2C__BUSES": "[1, 3"})
+    (line,) = problems(raised)
+    assert line.startswith("i2c.buses: not valid JSON (")
+    assert "write a list as [1, 3] or 1,3" in line
+    assert line.endswith("(got '[1, 3'; from environment COMPANION_I2C__BUSES)")
+    with pytest.raises(ConfigError) as raised:
+        load_config(environ={"COMPANION_LOG": '{"rate": 3'})
+    assert problems(raised)[0].endswith("from environment COMPANION_LOG)")
+    with pytest.raises(ConfigError) as raised:
+        load_config(environ={"COMPANION_LOG__RAET": "5"})
+    (line,) = problems(raised)
+    assert line.startswith("log.raet: unknown setting") and "did you mean 'rate'?" in line
+    assert line.endswith("from environment COMPANION_LOG__RAET)")
+
+
+def test_the_service_process_loads_no_settings_library_asyncio_or_rich() -> None:
+    # what `companion log` imports (up to its first row) keeps out what it does not use
+    code = (
+        "import sys\n"
+        "from companion_core.cli import app\n"
+        "from companion_core.config import load_config\n"
+        "from companion_core.runner.build import build\n"
+        "from companion_core.registry import load_registry\n"
+        "load_config(environ={'COMPANION_LOG__RATE': '2'})\n"
+        "heavy = ('pydantic_settings', 'dotenv', 'asyncio', 'ssl', 'rich')\n"
+        "print('HEAVY', [m for m in heavy if m in sys.modules])\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, env={**os.environ, "TERM": "dumb"})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-1] == "HEAVY []"
 
 
 def test_file_lookup_order(tmp_path: Path) -> None:
