@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from companion_core.logs.model import (
+    TIME,
     UTC,
     ColumnInfo,
     LogError,
@@ -234,9 +235,102 @@ def _batches(pa: Any, info: LogInfo, schema: Any, reader: LogReader, invalid: _I
 
 def _parquet(info: LogInfo, path: Path) -> ExportResult:
     pa = require_pyarrow()
+    schema = parquet_schema(pa, info)
+    try:
+        return _parquet_arrow_csv(pa, info, schema, path)
+    except _NotClean:
+        pass
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, UnicodeDecodeError):
+        pass  # a cell, a row or a byte the Python reader handles cell by cell (see below)
+    return _parquet_python(pa, info, schema, path)
+
+
+class _NotClean(Exception):
+    """The log is not one pyarrow's CSV reader can convert exactly as the Python reader."""
+
+
+def _arrow_csv_options(pa: Any, info: LogInfo, schema: Any) -> tuple[Any, Any, Any]:
+    """pyarrow.csv options that read the cells exactly as :mod:`companion_core.logs.reader`
+    and :func:`_values` do, or raise ArrowInvalid where they would not (then the Python path
+    reads the file): ``;`` (the log's delimiter) and RFC 4180 quotes, line breaks inside
+    quoted cells, an empty cell as null and nothing else (not ``NA`` or ``null``), booleans
+    only as ``true``/``false``, no empty line skipped, the ``utc`` column read as text."""
+    import pyarrow.csv as pcsv
+
+    names = [c.name for c in info.columns]
+    types = {c.name: pa.string() if c.name == UTC else field.type
+             for c, field in zip(info.columns, schema, strict=True)}
+    read = pcsv.ReadOptions(column_names=names, skip_rows=1, use_threads=True)
+    parse = pcsv.ParseOptions(delimiter=info.delimiter, quote_char='"', double_quote=True,
+                              escape_char=False, newlines_in_values=True,
+                              ignore_empty_lines=False)
+    convert = pcsv.ConvertOptions(column_types=types, null_values=[""],
+                                  true_values=["true"], false_values=["false"],
+                                  strings_can_be_null=True, quoted_strings_can_be_null=True,
+                                  check_utf8=True, include_columns=names)
+    return read, parse, convert
+
+
+def _parquet_arrow_csv(pa: Any, info: LogInfo, schema: Any, path: Path) -> ExportResult:
+    """The export through pyarrow's CSV reader (C++, several threads): the same file as
+    :func:`_parquet_python` gives, for a log that reads cleanly (every row whole and of the
+    header's width, every cell of its column's type, a complete last line). Anything else
+    raises, and the Python path, which skips and reports what it cannot read, takes over."""
+    import pyarrow.csv as pcsv
     import pyarrow.parquet as pq
 
-    schema = parquet_schema(pa, info)
+    names = [c.name for c in info.columns]
+    if (len(set(names)) != len(names) or TIME not in names
+            or not _ends_with_newline(info.path)):
+        raise _NotClean
+    time_index = names.index(TIME)
+    utc_index = names.index(UTC) if UTC in names else None
+    invalid = _Invalid()
+    rows = 0
+    pending: list[Any] = []
+    pending_rows = 0
+    with pcsv.open_csv(info.path, *_arrow_csv_options(pa, info, schema)) as reader, \
+            pq.ParquetWriter(path, schema) as writer:
+        for batch in reader:
+            if batch.column(time_index).null_count:
+                # every row the logger writes has its time: this is an empty line (which
+                # pyarrow reads as a row of nulls) or a foreign row, for the Python reader
+                raise _NotClean
+            arrays = list(batch.columns)
+            if utc_index is not None:
+                cells = tuple(cell or "" for cell in arrays[utc_index].to_pylist())
+                arrays[utc_index] = pa.array(
+                    _values(info.columns[utc_index], cells, rows + pending_rows, invalid),
+                    type=schema.field(utc_index).type)
+            pending.append(pa.RecordBatch.from_arrays(arrays, schema=schema))
+            pending_rows += batch.num_rows
+            while pending_rows >= ROW_GROUP_ROWS:  # row groups as the Python path makes them
+                table = pa.Table.from_batches(pending, schema=schema)
+                writer.write_table(table.slice(0, ROW_GROUP_ROWS))
+                rest = table.slice(ROW_GROUP_ROWS)
+                rows += ROW_GROUP_ROWS
+                pending, pending_rows = rest.to_batches(), rest.num_rows
+        if pending_rows or rows == 0:
+            writer.write_table(pa.Table.from_batches(pending, schema=schema))
+            rows += pending_rows
+    return ExportResult(path, "parquet", rows, len(info.columns), invalid.count, invalid.first,
+                        ReadProblems())
+
+
+def _ends_with_newline(path: Path) -> bool:
+    with path.open("rb") as handle:
+        if handle.seek(0, os.SEEK_END) == 0:
+            return False
+        handle.seek(-1, os.SEEK_END)
+        return handle.read(1) == b"\n"
+
+
+def _parquet_python(pa: Any, info: LogInfo, schema: Any, path: Path) -> ExportResult:
+    """The export a chunk of rows at a time with the stdlib csv reader, cell by cell where a
+    cell is not of its column's type (written null and counted) and skipping (and reporting)
+    rows that do not read."""
+    import pyarrow.parquet as pq
+
     reader = LogReader(info)
     invalid = _Invalid()
     rows = 0

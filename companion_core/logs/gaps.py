@@ -58,8 +58,17 @@ class Runs:
 
     def add_many(self, base: int, positions: list[int]) -> None:
         """Rows ``base + p`` for each position ``p`` (increasing)."""
+        # add() inlined: a long log with scattered empty cells calls this for every one
+        first, last, ranges = self._first, self._last, self.ranges
         for position in positions:
-            self.add(base + position)
+            index = base + position
+            if index == last + 1 and first is not None:
+                last = index
+                continue
+            if first is not None:
+                ranges.append((first, last))
+            first = last = index
+        self._first, self._last = first, last
 
     def add_range(self, first: int, last: int) -> None:
         """Rows ``first`` to ``last`` inclusive, at once (a whole empty chunk)."""
@@ -135,12 +144,9 @@ class Span:
 
 def spans(ranges: list[RowRange], times: array[float]) -> list[Span]:
     """Row ranges as spans of time, given every row's ``time (s)``."""
-    count = len(times)
-    found = []
-    for first, last in ranges:
-        end = times[last + 1] if last + 1 < count else times[last]
-        found.append(Span(first, last, times[first], end, first == 0, last == count - 1))
-    return found
+    final = len(times) - 1
+    return [Span(first, last, times[first], times[last + 1] if last < final else times[last],
+                 first == 0, last == final) for first, last in ranges]
 
 
 def fault_kind(span: Span, stale_after_s: float | None = None) -> FaultKind:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import itertools
 import math
 import re
 from collections.abc import Callable, Iterator, Sequence
@@ -22,6 +23,8 @@ from typing import Any
 from companion_core.logs.model import ColumnInfo, LogError, LogInfo
 
 CHUNK_ROWS = 1024
+READ_HINT = 1 << 18
+"""Bytes of lines read at a time (256 KiB)."""
 INT_CELL = re.compile(r"^[+-]?\d+$")
 BOOL_CELLS = {"true": True, "false": False}
 
@@ -78,10 +81,15 @@ class LogReader:
         self.problems = ReadProblems()
         self._last_line_complete = True
 
-    def _lines(self, handle: Any) -> Iterator[str]:
-        for line in handle:
-            self._last_line_complete = line.endswith("\n")
-            yield line
+    def _blocks(self, handle: Any) -> Iterator[list[str]]:
+        # lines a block at a time (the csv module takes them through a C-level chain), so
+        # the per-line cost is the parser's alone; the last line read tells a torn end
+        while True:
+            lines = handle.readlines(READ_HINT)
+            if not lines:
+                return
+            self._last_line_complete = lines[-1].endswith("\n")
+            yield lines
 
     def rows(self) -> Iterator[list[str]]:
         """Every complete, well-formed row as a list of cells, in file order."""
@@ -92,7 +100,8 @@ class LogReader:
         except OSError as exc:
             raise LogError(f"cannot read {self.info.path}: {exc.strerror or exc}") from None
         with handle:
-            reader = csv.reader(self._lines(handle), delimiter=self.info.delimiter)
+            reader = csv.reader(itertools.chain.from_iterable(self._blocks(handle)),
+                                delimiter=self.info.delimiter)
             try:
                 next(reader)  # the header, already parsed into info.columns
             except (StopIteration, csv.Error):
@@ -100,18 +109,17 @@ class LogReader:
             pending: tuple[list[str], int] | None = None
             while True:
                 try:
-                    row = next(reader)
-                except StopIteration:
-                    break
+                    for row in reader:
+                        if pending is not None:
+                            if len(pending[0]) == width:
+                                yield pending[0]
+                            else:
+                                self._bad(pending, width)
+                        pending = (row, reader.line_num)
                 except csv.Error as exc:
                     self.problems.record(reader.line_num, str(exc))
                     continue
-                if pending is not None:
-                    if len(pending[0]) == width:
-                        yield pending[0]
-                    else:
-                        self._bad(pending, width)
-                pending = (row, reader.line_num)
+                break
             if pending is not None:
                 if not self._last_line_complete:
                     self.problems.torn_last_line = True

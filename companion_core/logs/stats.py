@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import itertools
 import math
+import operator
 from array import array
 from typing import Any
 
@@ -207,7 +209,7 @@ def summarize(info: LogInfo) -> Summary:
                 acc.runs.add_range(base, base + size - 1)
                 empties.append(_ALL)
             elif blank:
-                positions = [i for i, c in enumerate(cells) if not c]
+                positions = list(itertools.compress(range(size), map(operator.not_, cells)))
                 acc.runs.add_many(base, positions)
                 empties.append(positions)
             else:

@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 
 from companion_core.cli import app
 from companion_core.logs import LogUsageError, describe, find_log
+from companion_core.logs import export as export_module
 from companion_core.logs.export import export_log
 
 ODD_HEADER = ["time (s)", "utc", "state", "probe.ok", "probe.count (n)", "MSG.text"]
@@ -185,3 +186,77 @@ def test_parquet_without_pyarrow_says_which_extra_to_install(
     comma = runner.invoke(app, ["logs", "export", "1", "--dir", str(flight_dir),
                                 "--format", "csv-comma", "-o", str(tmp_path / "x.csv")])
     assert comma.exit_code == 0, comma.output
+
+
+def _both_ways(info: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+               ) -> tuple[tuple[Any, Any], tuple[Any, Any]]:
+    """The export through pyarrow's CSV reader and through the Python reader, read back with
+    the row-group sizes, and the two ExportResults."""
+    out = []
+    fast = export_module._parquet_arrow_csv
+    for name, path in (("arrow", tmp_path / "arrow.parquet"),
+                       ("python", tmp_path / "python.parquet")):
+        if name == "python":
+            def not_clean(*args: Any) -> Any:
+                raise export_module._NotClean
+            monkeypatch.setattr(export_module, "_parquet_arrow_csv", not_clean)
+        result = export_log(info, "parquet", path, overwrite=True)
+        monkeypatch.setattr(export_module, "_parquet_arrow_csv", fast)
+        meta = pq.ParquetFile(path).metadata
+        groups = [meta.row_group(k).num_rows for k in range(meta.num_row_groups)]
+        out.append(((pq.read_table(path), groups, meta.metadata), result))
+    return out[0], out[1]
+
+
+def _same_results(a: Any, b: Any) -> None:
+    assert (a.rows, a.columns, a.invalid_cells, a.first_invalid, a.problems) == (
+        b.rows, b.columns, b.invalid_cells, b.first_invalid, b.problems)
+    assert a.messages() == b.messages()
+
+
+def test_the_pyarrow_csv_reader_gives_the_same_parquet_as_the_python_reader(
+    kit: Any, flight_dir: Path, odd_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from benchmarks.offline import write_log
+
+    used: list[str] = []
+    python_path = export_module._parquet_python
+    monkeypatch.setattr(export_module, "_parquet_python",
+                        lambda *a: used.append("python") or python_path(*a))
+    long_log = write_log(tmp_path / "long", 33_000)  # scattered empty cells, 3 row groups
+    infos = [describe(find_log("1", flight_dir)), describe(find_log(str(odd_log), odd_log.parent)),
+             describe(find_log(str(long_log), long_log.parent))]
+    for info in infos:
+        used.clear()
+        (arrow, arrow_result), (python, python_result) = _both_ways(info, tmp_path, monkeypatch)
+        assert used == ["python"]  # the first export did not need the Python reader
+        assert arrow[0].equals(python[0], check_metadata=True), info.name
+        assert arrow[0].schema.metadata == python[0].schema.metadata
+        assert arrow[1] == python[1] and arrow[2] == python[2]  # row groups, footer metadata
+        _same_results(arrow_result, python_result)
+    assert python[1] == [16384, 16384, 33_000 - 2 * 16384]
+
+
+def test_a_log_that_does_not_read_cleanly_is_exported_by_the_python_reader(
+    odd_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    text = odd_log.read_text()
+    # what -> the file, and whether the export reports a problem (bytes that are not UTF-8
+    # are replaced, as the Python reader reads them, without a message)
+    cases = {
+        "a bad cell": (text.replace(";3;", ";three;"), True),
+        "an int out of range": (text.replace(";3;", f";{2**64};"), True),
+        "a short row": (text + "0.300;2026-12-13T10:30:00.300Z;armed\n", True),
+        "an empty line": (text + "\n", True),
+        "a torn last line": (text + "0.300;2026-12-13T10:30:00.3", True),
+        "a bad utc": (text.replace("10:30:00.100Z", "10:30:00.100"), True),
+        "a 1 in a bool column": (text.replace(";true;", ";1;"), True),
+        "bad bytes": (text.replace("hello", "h\udcffllo"), False),
+    }
+    for what, (changed, reported) in cases.items():
+        odd_log.write_bytes(changed.encode("utf-8", "surrogateescape"))
+        info = describe(find_log(str(odd_log), odd_log.parent))
+        (arrow, arrow_result), (python, python_result) = _both_ways(info, tmp_path, monkeypatch)
+        assert arrow[0].equals(python[0], check_metadata=True), what
+        _same_results(arrow_result, python_result)
+        assert bool(arrow_result.messages()) == reported, what
