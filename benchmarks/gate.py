@@ -103,9 +103,11 @@ def thread_key(name: str) -> str:
     return "mavlink" if name.startswith("mavlink") else name
 
 
-def service_figures(warmup: float, window: float, patches: Sequence[str] = ()) -> dict[str, Any]:
+def service_figures(warmup: float, window: float, patches: Sequence[str] = (),
+                    env: dict[str, str] | None = None) -> dict[str, Any]:
     """Wake-ups per second (total and per thread) and peak RSS of `companion log`
-    (``patches``: what-if constants, ``MODULE:NAME=VALUE``, see :mod:`benchmarks.service`)."""
+    (``patches``: what-if constants, ``MODULE:NAME=VALUE``, see :mod:`benchmarks.service`;
+    ``env``: more environment, e.g. settings ``COMPANION_LOG__RATE``)."""
     with common.temporary_directory("companion-gate-") as log_dir, \
             tempfile.TemporaryDirectory(prefix="companion-gate-run-",
                                         dir="/dev/shm" if Path("/dev/shm").is_dir() else None
@@ -114,7 +116,8 @@ def service_figures(warmup: float, window: float, patches: Sequence[str] = ()) -
         command = common.service_command(autopilot=sim.connection, log_dir=log_dir,
                                          duration=120.0, patches=patches)
         proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                text=True, env=common.child_env(RUNTIME_DIRECTORY=runtime),
+                                text=True,
+                                env=common.child_env(RUNTIME_DIRECTORY=runtime, **(env or {})),
                                 cwd=common.ROOT)
         try:
             started = time.monotonic()

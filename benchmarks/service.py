@@ -9,8 +9,9 @@ running as its own process:
     python -m benchmarks.service --autopilot /tmp/companion-sim-x/ttySIM0 -- --duration 30
     python -m benchmarks.service --autopilot none --sensors 24 -- --log-dir /tmp/logs
 
-``--autopilot none`` runs without any MAVLink source (no link at all); ``--sensors`` is 1 (a
-TMP117 alone), 6 (one emulated bus with every installed plugin's chip, as ``--sim`` has) or 24
+``--autopilot none`` runs without any MAVLink source (no link at all); ``--sensors`` is 0 (a
+bus with no chip on it: MAVLink only), 1 (a TMP117 alone), 6 (one emulated bus with every
+installed plugin's chip, as ``--sim`` has) or 24
 (four such buses, one bus worker each). ``--no-power-up-wait`` skips the 1.1 s ``--sim`` waits
 for its freshly powered emulated chips (real chips have been powered since boot); the SCD4x is
 then found by the first rescan instead of at start, so use it only to time the start-up.
@@ -24,7 +25,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-SENSOR_BUSES = {1: [1], 6: [1], 24: [1, 2, 3, 4]}
+SENSOR_BUSES = {0: [1], 1: [1], 6: [1], 24: [1, 2, 3, 4]}
 
 
 class ExternalAutopilot:
@@ -58,9 +59,15 @@ def install(autopilot: str, sensors: int, power_up: bool) -> None:
         bus.attach(emulator.simulated(seed=seed))
         return bus
 
+    def empty_bus(registry: Any, number: int = 1, clock: Any = None, seed: int = 0
+                  ) -> EmulatedBus:
+        return EmulatedBus(number=number, clock=clock)
+
     build_module.build = build
     if sensors == 1:
         build_module.simulated_bus = single_chip_bus
+    elif sensors == 0:
+        build_module.simulated_bus = empty_bus
     if not power_up:
         build_module.SIM_POWER_UP_S = 0.0
 

@@ -14,7 +14,11 @@ Measured from ``Popen`` to the moment a CSV in the log directory holds its heade
   its freshly powered emulated chips;
 * the reference design (:mod:`benchmarks.reference_design`), which waits 10 s before it logs
   anything, with and without the autopilot;
-* ``companion version``: the interpreter and the CLI's imports alone, for scale.
+* a bare **mavutil script** (import pymavlink, open the port, write the first message that
+  arrives as a row): the floor of any logger on pymavlink, the baseline of the service with an
+  autopilot;
+* ``companion version`` (the interpreter and the CLI's imports alone), ``companion --help``
+  and ``python -c pass``, for scale.
 
 Except for ``companion log --sim``, the service and the reference design run without the
 simulation-only 1.1 s power-up wait: real chips have been powered since boot.
@@ -63,6 +67,23 @@ def _reference(delay: float) -> Callable[[Path, str], list[str]]:
     return command
 
 
+MAVUTIL_SCRIPT = """
+import sys, time
+from benchmarks.reference_design import PtyConnection
+conn = PtyConnection(sys.argv[1], 115200)
+while (msg := conn.recv_match(blocking=True, timeout=1.0)) is None:
+    pass
+with open(sys.argv[2], "w") as out:
+    out.write("time (s);message\\n%.3f;%s\\n" % (time.monotonic(), msg.get_type()))
+"""
+"""The floor of a logger on pymavlink: import mavutil, open the port, write the first message
+that arrives as a row."""
+
+
+def _mavutil_script(log_dir: Path, connection: str) -> list[str]:
+    return [common.PYTHON, "-c", MAVUTIL_SCRIPT, connection, str(log_dir / "first.csv")]
+
+
 # name -> (command(log_dir, connection), port kind: sim | silent | none, extra environment)
 SCENARIOS: dict[str, tuple[Callable[[Path, str], list[str]], str, dict[str, str]]] = {
     "service_no_autopilot": _service("silent", COMPANION_LOG__CONNECT_GRACE="3"),
@@ -72,13 +93,14 @@ SCENARIOS: dict[str, tuple[Callable[[Path, str], list[str]], str, dict[str, str]
     "companion_log_sim": (_sim_in_process, "none", {}),
     "reference_no_autopilot": (_reference(REFERENCE_DELAY), "silent", {}),
     "reference_with_autopilot": (_reference(REFERENCE_DELAY), "sim", {}),
+    "mavutil_script_with_autopilot": (_mavutil_script, "sim", {}),
 }
 QUICK = ("service_no_link", "reference_no_autopilot")
 BASELINES = {
     "service_no_autopilot": "reference_no_autopilot",
     "service_no_autopilot_grace_0": "reference_no_autopilot",
     "service_no_link": "reference_no_autopilot",
-    "service_with_autopilot": "reference_with_autopilot",
+    "service_with_autopilot": "mavutil_script_with_autopilot",
     "companion_log_sim": "reference_with_autopilot",
 }
 
@@ -120,11 +142,19 @@ def first_row(name: str, quick: bool) -> float:
                 silent.__exit__()
 
 
-def cli_floor() -> float:
-    """Seconds for ``companion version``: interpreter start and the CLI's imports."""
+def cli_floor(*args: str) -> float:
+    """Seconds for ``companion version`` (the interpreter and the CLI's imports), or for
+    ``companion ARGS``."""
     t0 = time.monotonic()
-    subprocess.run([common.COMPANION, "version"], check=True, stdout=subprocess.DEVNULL,
-                   env=common.child_env())
+    subprocess.run([common.COMPANION, *(args or ("version",))], check=True,
+                   stdout=subprocess.DEVNULL, env=common.child_env())
+    return time.monotonic() - t0
+
+
+def python_floor() -> float:
+    """Seconds for the interpreter alone (``python -c pass``), for scale."""
+    t0 = time.monotonic()
+    subprocess.run([common.PYTHON, "-c", "pass"], check=True, env=common.child_env())
     return time.monotonic() - t0
 
 
@@ -134,8 +164,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     names = QUICK if args.quick else tuple(SCENARIOS)
     runs: dict[str, list[float]] = {n: [] for n in names}
     floor: list[float] = []
+    helps: list[float] = []
+    interpreter: list[float] = []
     for _ in range(repeat):
         floor.append(cli_floor())
+        helps.append(cli_floor("--help"))
+        interpreter.append(python_floor())
         for name in names:
             runs[name].append(first_row(name, args.quick))
     medians = {n: common.median(v) for n, v in runs.items()}
@@ -146,10 +180,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         table.append([name, medians[name], "-" if baseline is None else f"{baseline:.3g} ({base})",
                       common.fmt(common.ratio(medians[name], baseline)) if baseline else "-"])
     table.append(["companion version (CLI imports only)", common.median(floor), "-", "-"])
+    table.append(["companion --help", common.median(helps), "-", "-"])
+    table.append(["python -c pass (the interpreter)", common.median(interpreter), "-", "-"])
     common.print_table(f"Start-up to the first row on disk, seconds, median of {repeat}",
                        ["scenario", "first row (s)", "baseline (s)", "ratio"], table)
     data = {"repeat": repeat, "results": {n: common.summary(v) for n, v in runs.items()},
-            "cli_floor_s": common.summary(floor), "baselines": BASELINES,
+            "cli_floor_s": common.summary(floor), "cli_help_s": common.summary(helps),
+            "python_floor_s": common.summary(interpreter), "baselines": BASELINES,
             "ratios": {n: common.ratio(medians[n], medians[b]) for n, b in BASELINES.items()
                        if n in medians and b in medians}}
     common.write_results("startup", args, data)

@@ -19,7 +19,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = ("cpu", "ingest", "rowloop", "startup", "scaling", "csv_sink", "convert", "mqtt",
-           "web")
+           "web", "budget", "offline")
 
 
 def _number(value: Any) -> bool:
@@ -199,3 +199,28 @@ def test_web_measures_the_service_with_and_without_the_page(
     weight = doc["page_weight"]
     assert weight["live_page_bytes"] > weight["status_event_bytes"] > 500
     assert weight["flight_page_bytes"] > 50_000  # uPlot itself is 51 kB
+
+
+def test_budget_measures_cpu_wakeups_and_memory_beside_a_bare_reader(
+    results: dict[str, dict[str, Any]]
+) -> None:
+    doc = results["budget"]
+    service, reader = doc["scenarios"]["service"], doc["scenarios"]["batch_reader"]
+    for figures in (service, reader):
+        assert _number(figures["cores"]["median"]) and figures["cores"]["median"] > 0
+        assert figures["peak_rss_mib"]["median"] > 10
+        assert figures["wakeups_per_s"]["median"] > 0
+    assert service["baseline"] == "batch_reader" and _number(service["cpu_ratio_to_baseline"])
+    # the service's threads are told apart (row loop, bus, MAVLink, writer)
+    assert {"row-loop", "companion-bus-1", "companion-write"} <= set(service["thread_cores"])
+    assert doc["targets"]["wakeups_per_s"] == 25.0
+
+
+def test_offline_compares_show_and_export_with_pandas(
+    results: dict[str, dict[str, Any]]
+) -> None:
+    doc = results["offline"]
+    assert doc["rows"] > 0 and doc["bytes"] > 0
+    for name in ("show", "pandas_show", "export", "pandas_export", "export_python"):
+        assert _number(doc["results"][name]["median"]), name
+    assert _number(doc["ratios"]["show"]) and _number(doc["ratios"]["export"])

@@ -47,6 +47,26 @@ def test_every_figure_is_within_its_limit(result: dict[str, Any]) -> None:
     assert result["ingest"]["messages"] > 5000
 
 
+def test_doubling_any_gated_figure_lands_past_its_limit(result: dict[str, Any]) -> None:
+    # the margins are generous (a loaded machine stays inside them) but below 2: twice what
+    # was measured is beyond every limit, so a change that doubles a cost fails the gate
+    for verdict in result["verdicts"]:
+        assert 1.2 <= verdict["margin"] < 2.0, verdict["figure"]
+        assert 2 * verdict["value"] > verdict["limit"], verdict["figure"]
+
+
+def test_a_service_waking_twice_as_often_fails_the_gate(result: dict[str, Any]) -> None:
+    # rows at 10 Hz instead of 5: the row loop and the MAVLink reads aligned to it wake
+    # twice as often, as a change that doubled their wake-ups would make them
+    doubled = gate.service_figures(warmup=1.0, window=5.0, env={"COMPANION_LOG__RATE": "10"})
+    figures = {f"wakeups_per_s.{k}": v for k, v in doubled["threads"].items()}
+    verdicts = {v["figure"]: v for v in gate.verdicts(figures)}
+    for key in ("wakeups_per_s.row-loop", "wakeups_per_s.mavlink"):
+        assert not verdicts[key]["passed"], verdicts[key]
+        honest = next(v for v in result["verdicts"] if v["figure"] == key)
+        assert honest["passed"] and verdicts[key]["value"] > 1.6 * honest["value"]
+
+
 def test_a_doubled_ingest_cost_is_past_the_limit(tmp_path: Path,
                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     tlog = gate.fixed_tlog(tmp_path / "flight.tlog", 10.0)
