@@ -761,6 +761,8 @@ class MavlinkSource(TelemetrySource):
                 self._recorded_offset = replay.recorded_offset
                 if packets:
                     delivered = self.feed_packets(packets, clock.monotonic()) > 0 or delivered
+                if self._in_step():  # as a live link's reads: what is due, once per row
+                    self._stop.wait(self._batch_wait(0, clock.monotonic(), 0.0))
                 continue
             data = link.read()
             if not data:
