@@ -12,9 +12,10 @@ once, and a new file is tried every ``retry_interval`` seconds of row time until
 Wake-ups: a row is not handed over at once unless the sink wants it (its ``sync_due()`` says
 when its next write will sync the file): the thread is woken by the row that makes the sink
 sync (once per ``log.fsync_interval`` at the defaults, a batch of rows each time), by the first
-row of a session (its file opens at once), by an end, and after ``MAX_HOLD`` s of rows in any
-case. What a power cut can cost is unchanged (``fsync_interval``); a crash of the process
-itself can lose the rows held, at most that long.
+row of a session (its file opens at once), by an end, and once rows have been held for half the
+sink's ``fsync_interval`` (``HOLD_SHARE``; ``MAX_HOLD`` s at most). What a power cut can cost is
+unchanged (``fsync_interval``); a crash of the process itself (kill -9) loses the rows held:
+half an interval, so less than a power cut even when the thread is woken late.
 
 Secondary sinks (``log.sinks`` after the first) each get a writer of their own, a *follower*
 of the primary's: it is handed each row and each end only after the primary's sink carried
@@ -48,6 +49,9 @@ MAV_SEVERITY_ERROR = 3
 MAV_SEVERITY_NOTICE = 5
 MAX_HOLD = 1.0
 """Longest time (s of row time) a row waits in the queue before the thread is woken for it."""
+HOLD_SHARE = 0.5
+"""Rows wait at most this share of the sink's ``fsync_interval`` (its attribute, when it has
+one): what a kill -9 loses stays well inside what the interval promises for a power cut."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +97,7 @@ class Writer:
         self._ready = False  # the thread has something to do now (else rows are held)
         self._wake_at = -math.inf  # row time from which a queued row wakes the thread
         self._held_since: float | None = None  # row time of the oldest row held
+        self._hold = self._hold_limit()  # how long (row time) rows may be held
         self._queued_session: Session | None = None
         self.wakes = 0  # times the thread was woken with work
         self._cond = threading.Condition()
@@ -132,7 +137,7 @@ class Writer:
             if self._held_since is None:
                 self._held_since = row.monotonic
             if (row.monotonic >= self._wake_at or session is not self._queued_session
-                    or row.monotonic - self._held_since >= MAX_HOLD
+                    or row.monotonic - self._held_since >= self._hold
                     or self._pending >= self.max_pending // 2):
                 self._ready = True
                 self._cond.notify()
@@ -187,6 +192,12 @@ class Writer:
             due = self._sync_due()
             with self._cond:
                 self._wake_at = due
+
+    def _hold_limit(self) -> float:
+        interval = getattr(self.sink, "fsync_interval", None)  # a duck-typed sink may lack it
+        if not isinstance(interval, int | float) or interval <= 0:
+            return MAX_HOLD
+        return min(MAX_HOLD, interval * HOLD_SHARE)
 
     def _sync_due(self) -> float:
         """Row time from which a row is handed over at once: when the sink's next write syncs

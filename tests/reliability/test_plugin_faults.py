@@ -158,12 +158,13 @@ def test_a_misbehaving_plugin_among_six(make_rig: Callable[..., Rig], caplog, wh
 
 def test_a_plugin_bug_does_not_stall_its_bus_in_real_time(tmp_path: Path) -> None:
     """Threads and the real clock: a plugin returning garbage from read() every 0.1 s shares
-    the bus with the six real chips; the 10 Hz MPR next to it keeps its rate."""
+    the bus with the six real chips; the MPR next to it, read at 10 Hz, keeps its rate."""
     sensor = bad_sensor("bad", 0x30, "read", "returns_dict")
     registry = registry_with([sensor])
     settings = load_config(environ={}, overrides={
         "log.directory": str(tmp_path / "logs"), "log.min_free": 0, "log.rate": RATE,
         "log.when": "always", "sensors.retry_initial": 0.1, "sensors.retry_max": 0.1,
+        "sensors.devices": [{"plugin": "mpr", "period": 0.1}],  # its default is 1 s
     }).settings
     bus = simulated_bus(registry, 1, SYSTEM_CLOCK, seed=5)
     bus.attach(AnyChip(), 0x30)
