@@ -1,7 +1,8 @@
 """`companion sim-vehicle`: a simulated flight controller on a pseudo-terminal or UDP.
 
 For trying Companion (or a ground station) without a vehicle: it prints the device path (or
-the UDP port) to connect to, then runs until Ctrl-C (exit status 130), printing what happens
+the UDP port) to connect to, then runs until Ctrl-C (exit status 130) or SIGTERM (exit status 0;
+either way its pseudo-terminal and temporary folder are removed), printing what happens
 (arming, interval requests, STATUSTEXTs received). With ``--record FLIGHT.tlog --seconds S`` it
 writes a synthetic telemetry log of S seconds instead, on simulated time (for `companion
 convert`).
@@ -9,7 +10,8 @@ convert`).
 
 from __future__ import annotations
 
-import time
+import signal
+import threading
 from datetime import datetime
 from pathlib import Path
 from typing import Annotated
@@ -118,7 +120,15 @@ def sim_vehicle(
         else:
             typer.echo(f"simulated {frame} (system {system_id}) on {sim.device} at {baud} baud")
         typer.echo(f'connect with: connection = "{sim.connection}"   (Ctrl-C to stop)')
-        while True:  # until Ctrl-C: KeyboardInterrupt ends the command with status 130
-            time.sleep(0.5)
+        # Ctrl-C raises KeyboardInterrupt out of the wait (status 130); SIGTERM (a test's or a
+        # supervisor's stop) ends the wait with status 0. Both leave through ``sim.stop()``,
+        # which removes the pseudo-terminal's folder.
+        terminated = threading.Event()
+        previous = signal.signal(signal.SIGTERM, lambda signum, frame: terminated.set())
+        try:
+            while not terminated.wait(0.5):
+                pass
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     finally:
         sim.stop()

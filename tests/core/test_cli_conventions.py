@@ -223,6 +223,25 @@ def test_ctrl_c_exits_130_for_read_and_sim_vehicle(tmp_path: Path) -> None:
         assert "Traceback" not in stderr
 
 
+def test_sim_vehicle_stops_on_sigterm_with_status_0_and_removes_its_pty_folder(
+        tmp_path: Path) -> None:
+    out = tmp_path / "sim.out"
+    with out.open("w") as handle:
+        process = subprocess.Popen([COMPANION, "sim-vehicle", "--quiet"], stdout=handle,
+                                   stderr=subprocess.PIPE, text=True, env=user_env(tmp_path))
+        deadline = time.monotonic() + 20
+        while "connect with:" not in out.read_text() and time.monotonic() < deadline:
+            assert process.poll() is None, process.stderr.read() if process.stderr else ""
+            time.sleep(0.05)
+        device = Path(out.read_text().split(" on ", 1)[1].split(" at ", 1)[0])
+        assert device.is_symlink()
+        process.terminate()
+        _, stderr = process.communicate(timeout=20)
+    assert process.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    assert not device.parent.exists()
+
+
 def test_ctrl_c_closes_the_log_then_exits_130_naming_where_the_files_are(tmp_path: Path) -> None:
     logs = tmp_path / "logs"
     process = subprocess.Popen(
