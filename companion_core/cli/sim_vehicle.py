@@ -28,6 +28,18 @@ def _host_port(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
+def wait_for_a_stop() -> None:
+    """Return on SIGTERM (a supervisor's or a test's stop: status 0); Ctrl-C raises
+    KeyboardInterrupt out of the wait (status 130)."""
+    terminated = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: terminated.set())
+    try:
+        while not terminated.wait(0.5):
+            pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _print_event(text: str) -> None:
     typer.echo(f"{datetime.now().strftime('%H:%M:%S.%f')[:-3]}  {text}")
 
@@ -120,15 +132,6 @@ def sim_vehicle(
         else:
             typer.echo(f"simulated {frame} (system {system_id}) on {sim.device} at {baud} baud")
         typer.echo(f'connect with: connection = "{sim.connection}"   (Ctrl-C to stop)')
-        # Ctrl-C raises KeyboardInterrupt out of the wait (status 130); SIGTERM (a test's or a
-        # supervisor's stop) ends the wait with status 0. Both leave through ``sim.stop()``,
-        # which removes the pseudo-terminal's folder.
-        terminated = threading.Event()
-        previous = signal.signal(signal.SIGTERM, lambda signum, frame: terminated.set())
-        try:
-            while not terminated.wait(0.5):
-                pass
-        finally:
-            signal.signal(signal.SIGTERM, previous)
+        wait_for_a_stop()
     finally:
-        sim.stop()
+        sim.stop()  # removes the pseudo-terminal's folder

@@ -137,7 +137,8 @@ def test_shell_completion_completes_commands_and_options(tmp_path: Path) -> None
                              env={**env, "COMP_WORDS": "companion probe --no-", "COMP_CWORD": "2"})
     assert options.stdout.split() == ["--no-i2c", "--no-mavlink"]
     script = runner.invoke(app, ["--show-completion", "bash"])
-    assert script.exit_code == 0 and "_COMPANION_COMPLETE" in script.stdout
+    assert script.exit_code == 0, (script.output, repr(script.exception))
+    assert "_COMPANION_COMPLETE" in script.stdout
 
 
 # --- renamed options ----------------------------------------------------------------------------

@@ -84,10 +84,10 @@ def test_the_pty_is_throttled_to_the_baud_rate() -> None:
 
 
 def test_cli_prints_where_to_connect(monkeypatch) -> None:
-    def interrupt(_seconds: float) -> None:
+    def interrupt() -> None:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("companion_core.cli.sim_vehicle.time.sleep", interrupt)
+    monkeypatch.setattr("companion_core.cli.sim_vehicle.wait_for_a_stop", interrupt)
     result = CliRunner().invoke(app, ["sim-vehicle", "--quiet", "--component", "gcs"])
     assert result.exit_code == 130, result.output  # runs until Ctrl-C, which exits 130
     assert "ttySIM0 at 115200 baud" in result.output
