@@ -202,6 +202,12 @@ def test_read_prints_utc_times_as_the_csv_does() -> None:
 # --- Ctrl-C: 130 --------------------------------------------------------------------------------
 
 
+def default_ctrl_c() -> None:
+    """In the child before it runs: SIGINT as a shell's foreground job gets it (a suite started
+    as a background job passes SIGINT on ignored, and Python then installs no handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def interrupt_when(process: subprocess.Popen[str], ready: object, timeout: float = 30.0) -> None:
     """SIGINT once ``ready()`` holds (polled), as Ctrl-C in a shell sends it."""
     deadline = time.monotonic() + timeout
@@ -217,9 +223,13 @@ def test_ctrl_c_exits_130_for_read_and_sim_vehicle(tmp_path: Path) -> None:
         out = tmp_path / f"{args[0]}.out"
         with out.open("w") as handle:
             process = subprocess.Popen([COMPANION, *args], stdout=handle, stderr=subprocess.PIPE,
-                                       text=True, env=user_env(tmp_path))
-            interrupt_when(process, lambda out=out, marker=marker: marker in out.read_text())
-            _, stderr = process.communicate(timeout=20)
+                                       text=True, env=user_env(tmp_path),
+                                       preexec_fn=default_ctrl_c)
+            try:
+                interrupt_when(process, lambda out=out, marker=marker: marker in out.read_text())
+                _, stderr = process.communicate(timeout=20)
+            finally:
+                process.kill()  # nothing left running when the test fails
         assert process.returncode == 130, stderr
         assert "Traceback" not in stderr
 

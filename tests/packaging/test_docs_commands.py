@@ -187,6 +187,12 @@ def home(tmp_path_factory: pytest.TempPathFactory) -> Home:
     return made
 
 
+def default_ctrl_c() -> None:
+    """In the child before it runs: SIGINT as a shell's foreground job gets it (a suite started
+    as a background job passes SIGINT on ignored, and Python then installs no handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def run_until(command: str, home: Home) -> tuple[str, Expect, int, str, str]:
     """Start the command as its own process; once it is ready, send ``expect.stop``."""
     expect = expectation(command)
@@ -196,7 +202,8 @@ def run_until(command: str, home: Home) -> tuple[str, Expect, int, str, str]:
     out, err = cwd / "stdout.txt", cwd / "stderr.txt"
     with out.open("w") as handle, err.open("w") as errors:
         process = subprocess.Popen(argv, stdout=handle, stderr=errors, text=True,
-                                   cwd=cwd, env=home.env(COMPANION_LOG__DIRECTORY=str(logs)))
+                                   cwd=cwd, env=home.env(COMPANION_LOG__DIRECTORY=str(logs)),
+                                   preexec_fn=default_ctrl_c)
         ready: Callable[[], bool]
         if "*" in expect.ready:
             ready = lambda: any((cwd if "/" in expect.ready else logs).glob(expect.ready))  # noqa: E731
@@ -205,9 +212,12 @@ def run_until(command: str, home: Home) -> tuple[str, Expect, int, str, str]:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and process.poll() is None and not ready():
             time.sleep(0.2)
-        if process.poll() is None:
-            process.send_signal(expect.stop)
-        process.wait(timeout=30)
+        try:
+            if process.poll() is None:
+                process.send_signal(expect.stop)
+            process.wait(timeout=30)
+        finally:
+            process.kill()  # nothing left running when it did not stop
     return command, expect, process.returncode, out.read_text(), err.read_text()
 
 
