@@ -137,7 +137,8 @@ def test_shell_completion_completes_commands_and_options(tmp_path: Path) -> None
                              env={**env, "COMP_WORDS": "companion probe --no-", "COMP_CWORD": "2"})
     assert options.stdout.split() == ["--no-i2c", "--no-mavlink"]
     script = runner.invoke(app, ["--show-completion", "bash"])
-    assert script.exit_code == 0 and "_COMPANION_COMPLETE" in script.stdout
+    assert script.exit_code == 0, (script.output, repr(script.exception))
+    assert "_COMPANION_COMPLETE" in script.stdout
 
 
 # --- renamed options ----------------------------------------------------------------------------
@@ -201,6 +202,12 @@ def test_read_prints_utc_times_as_the_csv_does() -> None:
 # --- Ctrl-C: 130 --------------------------------------------------------------------------------
 
 
+def default_ctrl_c() -> None:
+    """In the child before it runs: SIGINT as a shell's foreground job gets it (a suite started
+    as a background job passes SIGINT on ignored, and Python then installs no handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def interrupt_when(process: subprocess.Popen[str], ready: object, timeout: float = 30.0) -> None:
     """SIGINT once ``ready()`` holds (polled), as Ctrl-C in a shell sends it."""
     deadline = time.monotonic() + timeout
@@ -216,11 +223,34 @@ def test_ctrl_c_exits_130_for_read_and_sim_vehicle(tmp_path: Path) -> None:
         out = tmp_path / f"{args[0]}.out"
         with out.open("w") as handle:
             process = subprocess.Popen([COMPANION, *args], stdout=handle, stderr=subprocess.PIPE,
-                                       text=True, env=user_env(tmp_path))
-            interrupt_when(process, lambda out=out, marker=marker: marker in out.read_text())
-            _, stderr = process.communicate(timeout=20)
+                                       text=True, env=user_env(tmp_path),
+                                       preexec_fn=default_ctrl_c)
+            try:
+                interrupt_when(process, lambda out=out, marker=marker: marker in out.read_text())
+                _, stderr = process.communicate(timeout=20)
+            finally:
+                process.kill()  # nothing left running when the test fails
         assert process.returncode == 130, stderr
         assert "Traceback" not in stderr
+
+
+def test_sim_vehicle_stops_on_sigterm_with_status_0_and_removes_its_pty_folder(
+        tmp_path: Path) -> None:
+    out = tmp_path / "sim.out"
+    with out.open("w") as handle:
+        process = subprocess.Popen([COMPANION, "sim-vehicle", "--quiet"], stdout=handle,
+                                   stderr=subprocess.PIPE, text=True, env=user_env(tmp_path))
+        deadline = time.monotonic() + 20
+        while "connect with:" not in out.read_text() and time.monotonic() < deadline:
+            assert process.poll() is None, process.stderr.read() if process.stderr else ""
+            time.sleep(0.05)
+        device = Path(out.read_text().split(" on ", 1)[1].split(" at ", 1)[0])
+        assert device.is_symlink()
+        process.terminate()
+        _, stderr = process.communicate(timeout=20)
+    assert process.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    assert not device.parent.exists()
 
 
 def test_ctrl_c_closes_the_log_then_exits_130_naming_where_the_files_are(tmp_path: Path) -> None:
