@@ -136,9 +136,12 @@ def test_shell_completion_completes_commands_and_options(tmp_path: Path) -> None
     options = subprocess.run([COMPANION], capture_output=True, text=True, timeout=30,
                              env={**env, "COMP_WORDS": "companion probe --no-", "COMP_CWORD": "2"})
     assert options.stdout.split() == ["--no-i2c", "--no-mavlink"]
-    script = runner.invoke(app, ["--show-completion", "bash"])
-    assert script.exit_code == 0, (script.output, repr(script.exception))
-    assert "_COMPANION_COMPLETE" in script.stdout
+    # for the shell it runs in (detected from the parent process, whatever started the suite;
+    # the second command keeps bash from replacing itself with companion)
+    script = subprocess.run(["bash", "-c", f"{COMPANION} --show-completion; exit $?"],
+                            capture_output=True, text=True, timeout=30, env=user_env(tmp_path))
+    assert script.returncode == 0, script.stderr
+    assert "complete -o default -F _companion_completion companion" in script.stdout
 
 
 # --- renamed options ----------------------------------------------------------------------------
