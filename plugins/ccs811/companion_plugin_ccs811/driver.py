@@ -572,16 +572,21 @@ class CCS811(Sensor):
                 "Check the wiring, or run `companion probe`."
             )
         status = self._status()
-        if status & FW_MODE and not status & ERROR and self._configured:
-            running = self.device.read_register(MEAS_MODE, 1)[0]
-            expected = encode_meas_mode(DRIVE_MODE_IDLE) if self._switch_at is not None \
-                else self.options.meas_mode
-            if running == expected:
-                return self.info or info
+        if (status & FW_MODE and not status & ERROR and self._configured
+                and self.device.read_register(MEAS_MODE, 1)[0] == self._expected_meas_mode):
+            return self.info or info
         self.info = info
         self.configure()
         assert self.info is not None
         return self.info
+
+    @property
+    def _expected_meas_mode(self) -> int:
+        """The MEAS_MODE byte configure() left: idle while a switch to a slower mode waits out
+        its 10 minutes, else the options' mode."""
+        if self._switch_at is not None:
+            return encode_meas_mode(DRIVE_MODE_IDLE)
+        return self.options.meas_mode
 
     @classmethod
     def describe_state(cls, state: SensorState) -> list[str]:
@@ -596,8 +601,7 @@ class CCS811(Sensor):
             return (f"STATUS 0x{status:02x}: back in boot mode (the power-on state), no longer "
                     "measuring")
         running = self.device.read_register(MEAS_MODE, 1)[0]
-        expected = encode_meas_mode(DRIVE_MODE_IDLE) if self._switch_at is not None \
-            else self.options.meas_mode
+        expected = self._expected_meas_mode
         if running != expected:
             return f"MEAS_MODE is 0x{running:02x}, not 0x{expected:02x}"
         return None

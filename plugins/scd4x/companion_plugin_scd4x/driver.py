@@ -24,7 +24,7 @@ from typing import Any, ClassVar, Literal
 from pydantic import Field, field_validator, model_validator
 
 from companion_core import DeviceInfo, Precheck, Reading, Sensor, SensorOptions, quantity
-from companion_core.bus.sensirion import SensirionDevice, refuses_plain_reads
+from companion_core.bus.sensirion import SensirionDevice, command_bytes, refuses_plain_reads
 from companion_core.clock import Clock, clock_of
 from companion_core.errors import (
     ChipFaultError,
@@ -561,14 +561,8 @@ class SCD4x(Sensor):
         chip after power-up. Single shot: the temperature offset word must be the configured
         one (a power cycle reloads it from EEPROM). One 1 ms command either way."""
         if self.options.periodic:
-            if self._measuring is False:
+            if self._measuring is False or self._still_measuring():
                 return None
-            try:
-                self.device.send(GET_SERIAL_NUMBER.code, wait=GET_SERIAL_NUMBER.execution_time)
-            except NackError:
-                return None  # refused: still measuring
-            self.device.read_words(GET_SERIAL_NUMBER.response_words, "get_serial_number response")
-            self._measuring = False
             return "idle instead of measuring (the power-on state): its RAM settings are lost too"
         if self._asleep:
             return None
@@ -592,7 +586,6 @@ class SCD4x(Sensor):
         if exam.state == "measuring" and self.options.periodic:
             self._measuring = True
             self._data_since = self.clock.monotonic()
-            assert self.info is not None or exam.info is not None
             return self.info or exam.info
         if exam.state == "measuring":
             self._measuring = True  # single shot expected: stop what someone else started
@@ -678,7 +671,7 @@ class SCD4x(Sensor):
     def _wake_up(self) -> None:
         """wake_up is never acknowledged: the NACK is expected; then the 30 ms are waited."""
         with contextlib.suppress(NackError):
-            self.device.write(WAKE_UP.code.to_bytes(2, "big"), "command 0x36f6 (wake_up)")
+            self.device.write(command_bytes(WAKE_UP.code), "command 0x36f6 (wake_up)")
         self.clock.sleep(WAKE_UP.execution_time)
         self._asleep = False
         self._discard_next_shot = True
@@ -689,20 +682,27 @@ class SCD4x(Sensor):
         interval = self.options.interval
         if waited <= STALE_INTERVALS * interval:
             return
-        try:
-            self.device.send(GET_SERIAL_NUMBER.code, wait=GET_SERIAL_NUMBER.execution_time)
-        except NackError:
-            # Refused: still in periodic mode, but the chip never sets data-ready.
+        if self._still_measuring():
+            # Still in periodic mode, but the chip never sets data-ready.
             raise SensorTimeoutError(
                 f"SCD4x at {self.device.where} measures every {interval:g} s but has reported no "
                 f"new data for {waited:.1f} s; power-cycle it if this persists"
-            ) from None
-        self.device.read_words(GET_SERIAL_NUMBER.response_words, "get_serial_number response")
-        self._measuring = False
+            )
         raise StateLostError(
             f"SCD4x at {self.device.where} is idle although it was measuring (it lost power or "
             "another program stopped it): its RAM settings are lost too; reopen the sensor"
         )
+
+    def _still_measuring(self) -> bool:
+        """Send get_serial_number, an idle-only command: a NACK means a periodic measurement
+        still runs; an answer (read out) means the chip is idle, and ``_measuring`` is cleared."""
+        try:
+            self.device.send(GET_SERIAL_NUMBER.code, wait=GET_SERIAL_NUMBER.execution_time)
+        except NackError:
+            return True
+        self.device.read_words(GET_SERIAL_NUMBER.response_words, "get_serial_number response")
+        self._measuring = False
+        return False
 
     # --- compensation and calibration -------------------------------------------------------
 

@@ -122,3 +122,20 @@ def test_a_power_cycle_is_found_by_the_state_check_and_recovered() -> None:
     sensor.recover()
     assert chip.mode == "periodic"
     assert chip.settings.temperature_offset == d.temperature_offset_word(6.0)
+
+
+def test_a_power_cycle_in_single_shot_mode_is_found_and_the_next_first_shot_dropped() -> None:
+    chip = SCD4xEmulator(co2=700.0)
+    chip.first_shot_error = 150.0
+    sensor, chip, clock = opened(chip, mode="single_shot", temperature_offset=6.0)
+    assert sensor.read() is not None and sensor.check_state() is None
+    chip.replug()  # a brown-out: idle again, the temperature offset back to 4 degC
+    clock.advance(d.POWER_UP_TIME_S)
+    problem = sensor.check_state()
+    assert problem is not None and "temperature offset word 0x05da" in problem
+    sensor.recover()
+    assert chip.settings.temperature_offset == d.temperature_offset_word(6.0)
+    assert sensor.check_state() is None and chip.mode == "idle"
+    reading = sensor.read()
+    assert reading is not None and reading.co2 == 700  # the first shot since power-up dropped
+    assert chip.shots == 2
