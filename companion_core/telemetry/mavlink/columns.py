@@ -121,6 +121,11 @@ def instance_field(cls: type) -> str | None:
     return getattr(cls, "instance_field", None) or None
 
 
+def field_type(cls: type, field: str) -> str:
+    """The MAVLink type of ``field`` of ``cls`` without its array length (``uint8_t``)."""
+    return cls.fieldtypes[cls.fieldnames.index(field)]
+
+
 _UNSAFE = re.compile(r"[^A-Za-z0-9_-]")
 
 

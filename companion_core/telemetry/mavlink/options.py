@@ -7,7 +7,12 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from companion_core.telemetry.base import TelemetryOptions
-from companion_core.telemetry.mavlink.columns import dialect_module, instance_field, message_class
+from companion_core.telemetry.mavlink.columns import (
+    dialect_module,
+    field_type,
+    instance_field,
+    message_class,
+)
 from companion_core.telemetry.mavlink.link import baud_constant, parse_connection
 from companion_core.telemetry.mavlink.named_values import derive_name, validate_name
 from companion_core.telemetry.mavlink.profiles import Frame, stream_plan
@@ -199,7 +204,7 @@ class MavlinkOptions(TelemetryOptions):
             if len(wanted) > MAX_INSTANCES:
                 raise ValueError(f"instances[{name!r}]: at most {MAX_INSTANCES} instances")
             field = instance_field(cls)
-            numeric = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))[field] != "char"
+            numeric = field_type(cls, field) != "char"
             for item in wanted:
                 if numeric and (isinstance(item, bool) or not isinstance(item, int)):
                     raise ValueError(

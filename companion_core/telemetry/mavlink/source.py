@@ -40,6 +40,7 @@ from companion_core.telemetry.base import (
 from companion_core.telemetry.mavlink.columns import (
     Extractor,
     dialect_module,
+    field_type,
     group_name,
     instance_field,
     instance_key,
@@ -234,7 +235,7 @@ class MavlinkSource(TelemetrySource):
                 continue
             spec = _Instances(name, field, {})
             self._instances[name] = spec
-            numeric = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))[field] != "char"
+            numeric = field_type(cls, field) != "char"
             for value in opts.instances.get(name, [0] if numeric else []):
                 self._add_instance(spec, value)
         self._sort_groups()
@@ -260,8 +261,7 @@ class MavlinkSource(TelemetrySource):
             if field is None:
                 self._latest_only[cls.id] = (0, 0)
                 continue
-            kind = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))[field]
-            width = _UNSIGNED_WIDTHS.get(kind)
+            width = _UNSIGNED_WIDTHS.get(field_type(cls, field))
             if width is not None and cls.instance_offset >= 0:
                 self._latest_only[cls.id] = (cls.instance_offset, width)
         self._boot_ms_ids = frozenset(
@@ -864,19 +864,10 @@ class MavlinkSource(TelemetrySource):
                 system, component = tracker.system, tracker.component
             if src_system != system:
                 continue
-            if src_component != component:
-                table = routes.get(src_component)
-                target = table.get(msg_id) if table is not None else None
-                if target is not None:
-                    key = target if isinstance(target, str) else self._instance_of(target, msg)
-                    if key is not None:
-                        if latest is not self._latest:
-                            latest, counts = self._latest, self._counts
-                        latest[key] = (msg, now)
-                        counts[key] += 1
-                continue
-            vehicle += 1
-            target = wanted.get(msg_id)
+            # the autopilot's own table, or that of a component configured for some messages
+            own = src_component == component
+            table = wanted if own else routes.get(src_component)
+            target = table.get(msg_id) if table is not None else None
             if target is not None:
                 key = target if target.__class__ is str else self._instance_of(target, msg)
                 if key is not None:
@@ -884,6 +875,9 @@ class MavlinkSource(TelemetrySource):
                         latest, counts = self._latest, self._counts
                     latest[key] = (msg, now)
                     counts[key] += 1
+            if not own:
+                continue
+            vehicle += 1
             if msg_id in boot_ms_ids:
                 if msg_id == _MSG_SYSTEM_TIME:
                     self._autopilot_clock.sample(msg.time_unix_usec, now)

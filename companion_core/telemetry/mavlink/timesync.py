@@ -29,7 +29,6 @@ class AutopilotClock:
         self.step = step
         self.offset: float | None = None
         """``utc = monotonic + offset`` (seconds), None until ``MIN_SAMPLES`` agree."""
-        self.jumps = 0
 
     def sample(self, unix_us: int, now: float) -> None:
         """One SYSTEM_TIME.time_unix_usec received at monotonic ``now``."""
@@ -39,10 +38,5 @@ class AutopilotClock:
         samples = self._samples
         if samples and abs(offset - max(samples)) > self.step:
             samples.clear()
-            self.jumps += 1
         samples.append(offset)
         self.offset = max(samples) if len(samples) >= MIN_SAMPLES else self.offset
-
-    def reset(self) -> None:
-        self._samples.clear()
-        self.offset = None
