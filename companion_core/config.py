@@ -102,6 +102,16 @@ class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_default=True)
 
 
+def _distinct_list(values: list[Any], empty: str, what: str) -> list[Any]:
+    """``values`` if it is not empty and none repeats, else a ValueError (``empty``, or
+    ``<what> must not repeat``)."""
+    if not values:
+        raise ValueError(empty)
+    if len(set(values)) != len(values):
+        raise ValueError(f"{what} must not repeat: {values}")
+    return values
+
+
 # --- i2c --------------------------------------------------------------------------------------
 
 
@@ -115,11 +125,7 @@ class I2CSettings(Section):
     @field_validator("buses")
     @classmethod
     def _distinct(cls, buses: list[int]) -> list[int]:
-        if not buses:
-            raise ValueError("at least one bus is needed, e.g. [1]")
-        if len(set(buses)) != len(buses):
-            raise ValueError(f"bus numbers must not repeat: {buses}")
-        return buses
+        return _distinct_list(buses, "at least one bus is needed, e.g. [1]", "bus numbers")
 
 
 # --- sensors ----------------------------------------------------------------------------------
@@ -257,11 +263,8 @@ class LogSettings(Section):
     @field_validator("sinks")
     @classmethod
     def _sink_list(cls, sinks: list[str]) -> list[str]:
-        if not sinks:
-            raise ValueError('at least one sink is needed: the primary record, e.g. ["csv"]')
-        if len(set(sinks)) != len(sinks):
-            raise ValueError(f"sink names must not repeat: {sinks}")
-        return sinks
+        return _distinct_list(
+            sinks, 'at least one sink is needed: the primary record, e.g. ["csv"]', "sink names")
 
     @field_validator("directory", mode="before")
     @classmethod
@@ -684,7 +687,7 @@ def environment_values(environ: Mapping[str, str]) -> tuple[dict[str, Any], list
     problems: list[Problem] = []
     for name, raw in sorted(environ.items()):
         upper = name.upper()
-        if not upper.startswith(ENV_PREFIX) or name.upper() == ENV_CONFIG_FILE:
+        if not upper.startswith(ENV_PREFIX) or upper == ENV_CONFIG_FILE:
             continue
         path = upper[len(ENV_PREFIX):].lower().split(ENV_NESTED)
         if path[0] not in Settings.model_fields or not all(path):
@@ -842,7 +845,9 @@ def check_plugins(settings: Settings, registry: Any, origins: Origins | None = N
     seen: dict[tuple[int, int], str] = {}
     for index, entry in enumerate(settings.sensors.devices):
         base = f"sensors.devices.{index}"
-        cls = registry.sensors.get(entry.plugin)
+        # matched as the runner matches it (any case): `TMP117` is the installed tmp117
+        found = plugin_names.match(entry.plugin, registry.sensors)
+        cls = registry.sensors[found] if found is not None else None
         if cls is None:
             problems.append(Problem(
                 f"{base}.plugin", plugin_names.unknown_sensor_text(entry.plugin, registry.sensors,

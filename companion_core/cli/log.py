@@ -235,7 +235,8 @@ def serve(
     notify = attach_notifier()
     runner.on_tick.append(notify.on_tick)
     # status.json in the runtime directory, about once a second, for `companion web`
-    publisher = attach_status_publisher(runner, simulated=sim)
+    # simulated as the files' sidecars are: sensors or vehicle (or both) simulated
+    publisher = attach_status_publisher(runner, simulated=sim or bool(simulated))
     reason = "stopped"
     try:
         if console is not None:

@@ -28,6 +28,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from companion_core import plugin_names
 from companion_core import probe as probing
 from companion_core.cli.common import (
     EXIT_UNAVAILABLE,
@@ -85,9 +86,10 @@ def configured_devices(settings: Any, reg: Registry) -> dict[int, dict[int, list
     if settings is None:
         return found
     for entry in settings.sensors.devices:
-        cls = reg.sensors.get(entry.plugin)
-        if cls is None:
+        name = plugin_names.match(entry.plugin, reg.sensors)  # any case, as the runner
+        if name is None:
             continue
+        cls = reg.sensors[name]
         bus = settings.i2c.buses[0] if entry.bus is None else entry.bus
         address = cls.addresses[0] if entry.address is None else entry.address
         found.setdefault(bus, {}).setdefault(address, []).append(cls.name)

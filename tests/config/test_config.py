@@ -227,6 +227,19 @@ def test_unknown_plugins_list_the_installed_ones(registry) -> None:
     assert "did you mean 'tmp117'?" in line and "got 'tmp118'" in line
 
 
+def test_plugin_names_in_the_file_match_in_any_case(registry) -> None:
+    # the runner takes `TMP117` as the installed tmp117: the check must not reject it
+    loaded = load_config(environ={}, overrides={"sensors.devices": [
+        {"plugin": "TMP117", "address": 0x49}]})
+    check_plugins(loaded.settings, registry, loaded.origins)
+    loaded = load_config(environ={}, overrides={"sensors.devices": [
+        {"plugin": "TMP117", "address": 0x50}]})
+    with pytest.raises(ConfigError) as raised:
+        check_plugins(loaded.settings, registry, loaded.origins)
+    (line,) = problems(raised)
+    assert line.startswith("sensors.devices.0.address: a TMP117 can only be at 0x48")
+
+
 def test_plugin_options_addresses_and_buses_are_checked(registry) -> None:
     loaded = load_config(environ={}, overrides={"sensors.devices": [
         {"plugin": "tmp117", "options": {"averaging": 3}},

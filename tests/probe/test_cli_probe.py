@@ -251,3 +251,14 @@ def test_a_configured_device_is_probed_without_the_read_only_check(
     result = runner.invoke(app, ["probe", "--config", str(config), "--no-mavlink", "--json"])
     (found,) = json.loads(result.stdout)["i2c"][0]["devices"]
     assert found["claims"][0]["detail"].startswith("configured in sensors.devices")
+
+
+def test_a_configured_device_matches_its_plugin_in_any_case() -> None:
+    # the runner takes `SHTC3` as the installed shtc3, so the probe must treat it as listed
+    from companion_core.cli.probe import configured_devices
+    from companion_core.config import load_config
+    from companion_core.registry import load_registry
+
+    loaded = load_config(environ={}, overrides={"i2c.buses": [5], "sensors.devices": [
+        {"plugin": "SHTC3", "bus": 5}]})
+    assert configured_devices(loaded.settings, load_registry()) == {5: {0x70: ["shtc3"]}}
