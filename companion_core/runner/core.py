@@ -607,9 +607,9 @@ class Runner:
         assert self.source is not None
         values: dict[str, float | int] = {}
         for slot in self._slots:
-            for column, value in zip(slot.columns, slot.values_at(now), strict=True):
+            for name, value in zip(slot.names, slot.values_at(now), strict=True):
                 if isinstance(value, int | float) and not isinstance(value, bool):
-                    values[f"{column.group}.{column.field}"] = value
+                    values[name] = value
         if not values:
             return
         try:

@@ -93,6 +93,8 @@ class SensorSlot:
         self.explicit = explicit
         self.info = info
         self.columns: list[Column] = cls.columns(group)
+        # ``group.field`` of each column, the names the ground station gets (NAMED_VALUE_FLOAT)
+        self.names: tuple[str, ...] = tuple(f"{c.group}.{c.field}" for c in self.columns)
         self.driver: Sensor | None = None
         self.health = Health.STARTING
         self.latest: tuple[tuple[Any, ...], float] | None = None
