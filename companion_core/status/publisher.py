@@ -137,7 +137,6 @@ class StatusPublisher:
         self.published = 0
         self._due: float | None = None  # the next document's tick (threaded=False)
         self._ticks = 0  # row-loop ticks seen (threaded): the thread publishes while it grows
-        self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock_fd: int | None = None
@@ -264,7 +263,6 @@ class StatusPublisher:
     def close(self, reason: str = "stopped") -> None:
         """Stop the thread, publish that the service stopped, and let go of the lock."""
         self._stop.set()
-        self._wake.set()
         if self._thread is not None:
             self._thread.join(2.0)
         if self.enabled and self._lock_fd is not None:

@@ -93,10 +93,7 @@ def create_app(settings: WebSettings, *, background: bool = True) -> Any:
 
     async def flight_summary(request: Request) -> Response:
         flight = flight_of(request)
-        try:
-            summary = await run_in_threadpool(flights.summary, flight)
-        except LogError as exc:
-            return _json({"error": str(exc)}, 422)
+        summary = await run_in_threadpool(flights.summary, flight)
         document = summary.to_json()
         document["log"] = public_log(summary.info, flight.name)
         document["parquet"] = parquet_available()
@@ -106,10 +103,7 @@ def create_app(settings: WebSettings, *, background: bool = True) -> Any:
         """Chart data; values only of ``?groups=a,b`` (default: the sensors), so a phone
         loads a MAVLink group's lines when its panel is opened."""
         flight = flight_of(request)
-        try:
-            data = await run_in_threadpool(flights.series, flight)
-        except LogError as exc:
-            return _json({"error": str(exc)}, 422)
+        data = await run_in_threadpool(flights.series, flight)
         asked = request.query_params.get("groups")
         wanted = ({c["group"] for c in data["columns"] if c["kind"] == "sensor"}
                   if asked is None else set(asked.split(",")))
@@ -136,12 +130,7 @@ def create_app(settings: WebSettings, *, background: bool = True) -> Any:
 
     async def parquet(request: Request) -> Response:
         flight = flight_of(request)
-        try:
-            path = await run_in_threadpool(flights.export_parquet, flight)
-        except MissingExtraError as exc:
-            return _json({"error": str(exc)}, 501)
-        except LogError as exc:
-            return _json({"error": str(exc)}, 422)
+        path = await run_in_threadpool(flights.export_parquet, flight)
         return FileResponse(path, media_type="application/vnd.apache.parquet",
                             filename=f"{flight.stem}.parquet", headers=NO_STORE,
                             background=BackgroundTask(remove_scratch, path))
@@ -150,6 +139,10 @@ def create_app(settings: WebSettings, *, background: bool = True) -> Any:
         detail = getattr(exc, "detail", "not found")
         code = getattr(exc, "status_code", 404)
         return _json({"error": detail}, code)
+
+    async def unreadable(request: Request, exc: Exception) -> Response:
+        """A log that cannot be read (422), or a Parquet export without pyarrow (501)."""
+        return _json({"error": str(exc)}, 501 if isinstance(exc, MissingExtraError) else 422)
 
     name = "{name:str}"
     routes = [
@@ -166,7 +159,8 @@ def create_app(settings: WebSettings, *, background: bool = True) -> Any:
         Route(f"/api/flights/{name}/parquet", parquet, methods=["GET"]),
         Mount("/static", _Pages(directory=STATIC), name="static"),
     ]
-    app = Starlette(routes=routes, exception_handlers={HTTPException: not_found})
+    app = Starlette(routes=routes, exception_handlers={HTTPException: not_found,
+                                                     LogError: unreadable})
     app.state.flights = flights
     app.state.hub = hub
     return Guard(app, password=settings.password, host=settings.host)

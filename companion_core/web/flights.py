@@ -27,15 +27,15 @@ import stat
 import tempfile
 import threading
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from companion_core.logs.catalog import describe
 from companion_core.logs.model import LogError, LogInfo
 from companion_core.logs.stats import Summary, summarize
 from companion_core.sinks.files import LogFile, list_logs
-from companion_core.sinks.lock import holder
+from companion_core.sinks.lock import Holder, holder
 
 log = logging.getLogger("companion.web")
 
@@ -51,6 +51,8 @@ SERIES_KEPT = 4
 CHUNK = 256 * 1024
 
 FileKey = tuple[int, int, int] | None  # inode, size, mtime_ns
+FlightKey = tuple[FileKey, FileKey]  # the CSV's, the sidecar's
+T = TypeVar("T")
 
 
 def _key(path: Path) -> FileKey:
@@ -106,7 +108,7 @@ class Flight:
     def sidecar(self) -> Path:
         return self.logfile.sidecar
 
-    def key(self) -> tuple[FileKey, FileKey]:
+    def key(self) -> FlightKey:
         return _key(self.csv), _key(self.sidecar)
 
 
@@ -198,10 +200,12 @@ class Flights:
 
     # --- facts and summaries -------------------------------------------------------------------
 
-    def info(self, flight: Flight) -> LogInfo:
+    def info(self, flight: Flight, writer: Holder | str | None = "ask") -> LogInfo:
         """The flight's ``describe()``; raises LogError. The running logger's lock says which
-        file is live: it is part of what is cached, as the files' identities are."""
-        writer = holder(flight.csv.parent)
+        file is live (``writer``: asked of the lock unless given): it is part of what is
+        cached, as the files' identities are."""
+        if isinstance(writer, str):
+            writer = holder(flight.csv.parent)
         key = (flight.key(), writer)
         with self._lock:
             cached = self._infos.get(flight.name)
@@ -222,16 +226,23 @@ class Flights:
 
     def summary(self, flight: Flight) -> Summary:
         """The flight's ``summarize()``; raises LogError."""
+        def build(key: FlightKey) -> Summary:
+            summary = summarize(self.info(flight))
+            with self._lock:
+                self._gaps[flight.name] = (key, gap_counts(summary))
+            return summary
+        return self._cached(self._summaries, flight, build)
+
+    def _cached(self, cache: LRU, flight: Flight, build: Callable[[FlightKey], T]) -> T:
+        """``cache``'s value for the flight's files as they are now, else ``build(key)``'s."""
         key = flight.key()
         with self._lock:
-            cached = self._summaries.get((flight.name, key))
-        if cached is not None:
-            return cached
-        summary = summarize(self.info(flight))
-        with self._lock:
-            self._summaries.put((flight.name, key), summary)
-            self._gaps[flight.name] = (key, gap_counts(summary))
-        return summary
+            cached: T | None = cache.get((flight.name, key))
+        if cached is None:
+            cached = build(key)
+            with self._lock:
+                cache.put((flight.name, key), cached)
+        return cached
 
     def listing(self) -> list[dict[str, Any]]:
         """The rows of the flights table, newest first; gap counts are None until known."""
@@ -241,9 +252,12 @@ class Flights:
         if not self._background:
             for flight in flights:
                 self._gaps_of(flight)
+        # the logger's lock, asked once per directory: each look can make a starting logger
+        # wait (sinks.lock.holder)
+        writers = {directory: holder(directory) for _, directory in self.sources}
         for flight in flights:
             try:
-                info = self.info(flight)
+                info = self.info(flight, writers.get(flight.csv.parent, "ask"))
             except LogError as exc:
                 rows.append({"name": flight.name, "index": flight.logfile.index,
                              "simulated": flight.prefix == SIM_PREFIX,
@@ -302,14 +316,12 @@ class Flights:
     def series(self, flight: Flight) -> dict[str, Any]:
         """Chart data: time, every numeric sensor and telemetry column, and the spans to
         shade; reduced to :data:`MAX_POINTS` points per line. Raises LogError."""
+        return self._cached(self._series, flight, lambda key: self._read_series(flight))
+
+    def _read_series(self, flight: Flight) -> dict[str, Any]:
         from companion_core.logs.plot import read_series, select_columns
         from companion_core.logs.reader import infer_types
 
-        key = flight.key()
-        with self._lock:
-            cached = self._series.get((flight.name, key))
-        if cached is not None:
-            return cached
         info = infer_types(self.info(flight))
         # every numeric column: the page asks for a group's lines when it opens its chart
         columns = select_columns(info, ["*"]) if any(
@@ -328,8 +340,6 @@ class Flights:
             "missing_rows": [[g.after_s, g.before_s] for g in data.missing_rows],
             "sensors": {s.group: s.text() for s in info.sensors},
         }
-        with self._lock:
-            self._series.put((flight.name, key), result)
         return result
 
     # --- downloads -----------------------------------------------------------------------------

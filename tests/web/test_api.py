@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -367,3 +368,30 @@ def test_a_symlinked_sim_subdirectory_is_not_served(client: Any, log_dir: Path,
     listed = [r["name"] for r in client.get("/api/flights").json()["flights"]]
     assert f"sim-{stem}" not in listed
     assert client.get(f"/api/flights/sim-{stem}/csv").status_code == 404
+
+
+def test_an_unreadable_log_is_a_specific_error_not_a_crash(client: Any, log_dir: Path) -> None:
+    # a card that failed mid-write: the CSV's header is garbage; its sidecar is still there
+    name = names(log_dir)[0]
+    csv_path = log_dir / f"{name}.csv"
+    os.chmod(csv_path, 0o644)
+    csv_path.write_bytes(b"\x00\xff not a log header\n1;2;3\n")
+    for path in (f"/api/flights/{name}", f"/api/flights/{name}/series",
+                 f"/api/flights/{name}/parquet"):
+        response = client.get(path)
+        assert response.status_code == 422, path
+        assert response.headers["cache-control"] == "no-store"
+        assert f"{name}.csv" in response.json()["error"], path
+    # the other flight is served as before
+    assert client.get(f"/api/flights/{names(log_dir)[1]}").status_code == 200
+
+
+def test_parquet_without_pyarrow_says_which_extra_to_install(
+    client: Any, log_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    before = sorted(p.name for p in log_dir.iterdir())
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # `import pyarrow` fails as if absent
+    response = client.get(f"/api/flights/{names(log_dir)[0]}/parquet")
+    assert response.status_code == 501
+    assert "pyarrow" in response.json()["error"]
+    assert sorted(p.name for p in log_dir.iterdir()) == before

@@ -172,7 +172,6 @@ def test_the_threaded_publisher_writes_off_the_row_loop(tmp_path: Path, logs_kit
     assert runner.writer.file.rows >= 19 and not path.exists()
     gate.set()
     publisher._stop.set()
-    publisher._wake.set()
     publisher._thread.join(5.0)
     assert path.exists()
     runner.shutdown()
