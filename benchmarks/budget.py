@@ -37,7 +37,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -47,7 +46,6 @@ if __package__ in (None, ""):  # run as a file: make the `benchmarks` package im
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import common
-from benchmarks.gate import thread_key, thread_switches
 
 TARGETS = {"service": 0.010, "service_921600_8x": 0.020}
 """CPU targets, in cores (1 % of one core at 115200 baud, 2 % at 921600 with the 8x stream)."""
@@ -56,7 +54,6 @@ MAVLINK_ONLY_RATIO = 1.2
 WAKEUPS_TARGET = 25.0
 PEAK_RSS_TARGET_MIB = 45.0
 SCALE_8X = 8.0
-SHM = "/dev/shm" if Path("/dev/shm").is_dir() else None
 
 
 def rover_plan(scale: float) -> dict[str, float]:
@@ -108,7 +105,7 @@ def run_scenario(name: str, warmup: float, window: float, tlog: Path) -> dict[st
     spec = SCENARIOS[name]
     duration = warmup + window + 30.0
     with common.temporary_directory("companion-bench-budget-") as log_dir, \
-            tempfile.TemporaryDirectory(prefix="companion-bench-run-", dir=SHM) as runtime:
+            common.runtime_directory() as runtime:
         sim = None
         connection = str(tlog)
         # the status file on tmpfs, as /run is on a Raspberry Pi
@@ -133,11 +130,12 @@ def run_scenario(name: str, warmup: float, window: float, tlog: Path) -> dict[st
                 time.sleep(warmup)
                 if proc.poll() is not None:
                     raise RuntimeError(f"{name} exited with {proc.returncode} before measuring")
-                c0, n0, s0, t0 = (common.cpu_seconds(proc.pid), thread_cpu_ns(proc.pid),
-                                  thread_switches(proc.pid), time.monotonic())
+                pid = proc.pid
+                c0, n0, s0, t0 = (common.cpu_seconds(pid), common.thread_cpu_ns(pid),
+                                  common.thread_switches(pid), time.monotonic())
                 time.sleep(window)
-                c1, n1, s1, t1 = (common.cpu_seconds(proc.pid), thread_cpu_ns(proc.pid),
-                                  thread_switches(proc.pid), time.monotonic())
+                c1, n1, s1, t1 = (common.cpu_seconds(pid), common.thread_cpu_ns(pid),
+                                  common.thread_switches(pid), time.monotonic())
                 memory = common.memory_kib(proc.pid)
             finally:
                 common.stop_process(proc)
@@ -149,27 +147,13 @@ def run_scenario(name: str, warmup: float, window: float, tlog: Path) -> dict[st
     threads: dict[str, float] = {}  # by name: the MAVLink thread's names its port
     for tid, (name, ns) in n1.items():
         if tid in n0:
-            threads[thread_key(name)] = (threads.get(thread_key(name), 0.0)
-                                         + (ns - n0[tid][1]) / 1e9 / seconds)
+            key = common.thread_key(name)
+            threads[key] = threads.get(key, 0.0) + (ns - n0[tid][1]) / 1e9 / seconds
     return {"cores": sum(threads.values()),
             "cores_ticks": (c1 - c0) / seconds,
             "thread_cores": threads,
             "wakeups_per_s": wakeups / seconds,
             "peak_rss_mib": memory.get("VmHWM", 0) / 1024, "window_s": seconds}
-
-
-def thread_cpu_ns(pid: int) -> dict[str, tuple[str, int]]:
-    """Thread id -> (kernel name, nanoseconds on a CPU so far), from
-    ``/proc/<pid>/task/*/schedstat``: far finer than the 10 ms clock ticks of utime + stime,
-    which at 0.6 % of a core are 12 ticks in a 20 s window."""
-    found = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            name = (task / "comm").read_text().strip()
-            found[task.name] = (name, int((task / "schedstat").read_text().split()[0]))
-        except OSError:  # the thread ended meanwhile
-            continue
-    return found
 
 
 def emulator_growth(mpr_period: float | None, hours: float = 1.0) -> dict[str, float]:
@@ -181,22 +165,17 @@ def emulator_growth(mpr_period: float | None, hours: float = 1.0) -> dict[str, f
     import gc
 
     from companion_core.clock import SimClock
-    from companion_core.emulation.bus import EmulatedBus
+    from companion_core.emulation.simulated import simulated_bus
     from companion_core.registry import load_registry
 
     registry = load_registry()
     clock = SimClock(0.0)
-    bus = EmulatedBus(number=1, clock=clock)
-    readers = []
-    for emulator in registry.emulators.values():
-        chip = emulator.simulated(seed=1)
-        bus.attach(chip)
-        cls = registry.sensor(emulator.sensor)
-        readers.append((cls, chip))
+    bus = simulated_bus(registry, clock=clock, seed=1)  # the chips of `companion log --sim`
     clock.advance(2.0)  # powered up
     drivers: list[list[Any]] = []
-    for cls, chip in readers:
-        driver = cls(bus, chip.address, cls.Options())
+    for address, chip in bus.chips.items():
+        cls = registry.sensor(chip.sensor)
+        driver = cls(bus, address, cls.Options())
         driver.open()
         period = mpr_period if mpr_period and cls.name == "mpr" else cls.default_period
         drivers.append([driver, period, 0.0])

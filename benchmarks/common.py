@@ -120,6 +120,42 @@ def memory_kib(pid: int) -> dict[str, int]:
     return out
 
 
+def thread_switches(pid: int) -> dict[str, tuple[str, int]]:
+    """Thread id -> (kernel name, voluntary context switches so far: its wake-ups), from
+    ``/proc/<pid>/task/*/status``."""
+    found = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            status = (task / "status").read_text()
+        except OSError:  # the thread ended meanwhile
+            continue
+        for line in status.splitlines():
+            if line.startswith("voluntary_ctxt_switches:"):
+                found[task.name] = (name, int(line.split()[1]))
+    return found
+
+
+def thread_cpu_ns(pid: int) -> dict[str, tuple[str, int]]:
+    """Thread id -> (kernel name, nanoseconds on a CPU so far), from
+    ``/proc/<pid>/task/*/schedstat``: far finer than the 10 ms clock ticks of utime + stime,
+    which at 0.6 % of a core are 12 ticks in a 20 s window."""
+    found = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            found[task.name] = (name, int((task / "schedstat").read_text().split()[0]))
+        except OSError:  # the thread ended meanwhile
+            continue
+    return found
+
+
+def thread_key(name: str) -> str:
+    """The name a thread's figures are kept under: the MAVLink thread's kernel name holds its
+    port, so every MAVLink thread counts as ``mavlink``."""
+    return "mavlink" if name.startswith("mavlink") else name
+
+
 @dataclasses.dataclass
 class CpuSample:
     """CPU used by a process over a window of wall-clock time."""
@@ -345,6 +381,18 @@ class SilentPort:
         for fd in (self.master, self._slave):
             with contextlib.suppress(OSError):
                 os.close(fd)
+
+
+TMPFS = Path("/dev/shm")
+"""Where the service's status file goes in the benchmarks: tmpfs, as /run is on a Raspberry Pi
+(this machine's /run and /tmp are ext4, where replacing a file by rename costs a data flush)."""
+
+
+def runtime_directory(tmpfs: bool = True) -> tempfile.TemporaryDirectory[str]:
+    """A scratch ``RUNTIME_DIRECTORY`` for the service: on :data:`TMPFS` (when the machine has
+    it), or in the default temporary directory with ``tmpfs=False``."""
+    where = TMPFS if tmpfs and TMPFS.is_dir() else None
+    return tempfile.TemporaryDirectory(prefix="companion-bench-run-", dir=where)
 
 
 @contextlib.contextmanager

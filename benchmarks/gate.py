@@ -41,6 +41,7 @@ if __package__ in (None, ""):  # run as a file: make the `benchmarks` package im
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import common
+from benchmarks.ingest import packets_of
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,34 +85,13 @@ CHUNK = 4096
 # --- the service --------------------------------------------------------------------------------
 
 
-def thread_switches(pid: int) -> dict[str, tuple[str, int]]:
-    """Thread id -> (kernel name, voluntary context switches so far)."""
-    found = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            name = (task / "comm").read_text().strip()
-            status = (task / "status").read_text()
-        except OSError:  # the thread ended meanwhile
-            continue
-        for line in status.splitlines():
-            if line.startswith("voluntary_ctxt_switches:"):
-                found[task.name] = (name, int(line.split()[1]))
-    return found
-
-
-def thread_key(name: str) -> str:
-    return "mavlink" if name.startswith("mavlink") else name
-
-
 def service_figures(warmup: float, window: float, patches: Sequence[str] = (),
                     env: dict[str, str] | None = None) -> dict[str, Any]:
     """Wake-ups per second (total and per thread) and peak RSS of `companion log`
     (``patches``: what-if constants, ``MODULE:NAME=VALUE``, see :mod:`benchmarks.service`;
     ``env``: more environment, e.g. settings ``COMPANION_LOG__RATE``)."""
     with common.temporary_directory("companion-gate-") as log_dir, \
-            tempfile.TemporaryDirectory(prefix="companion-gate-run-",
-                                        dir="/dev/shm" if Path("/dev/shm").is_dir() else None
-                                        ) as runtime, \
+            common.runtime_directory() as runtime, \
             common.SimProcess() as sim:
         command = common.service_command(autopilot=sim.connection, log_dir=log_dir,
                                          duration=120.0, patches=patches)
@@ -130,9 +110,9 @@ def service_figures(warmup: float, window: float, patches: Sequence[str] = (),
                 time.sleep(0.05)
             first_row = time.monotonic() - started
             time.sleep(warmup)
-            before, t0 = thread_switches(proc.pid), time.monotonic()
+            before, t0 = common.thread_switches(proc.pid), time.monotonic()
             time.sleep(window)
-            after, t1 = thread_switches(proc.pid), time.monotonic()
+            after, t1 = common.thread_switches(proc.pid), time.monotonic()
             memory = common.memory_kib(proc.pid)
         finally:
             common.stop_process(proc)
@@ -142,7 +122,7 @@ def service_figures(warmup: float, window: float, patches: Sequence[str] = (),
     threads: dict[str, float] = {}
     for tid, (name, count) in after.items():
         if tid in before:
-            key = thread_key(name)
+            key = common.thread_key(name)
             threads[key] = threads.get(key, 0.0) + (count - before[tid][1]) / seconds
     return {"wakeups_per_s": sum(threads.values()), "threads": threads,
             "peak_rss_mib": memory.get("VmHWM", 0) / 1024, "rss_mib": memory.get("VmRSS", 0) / 1024,
@@ -180,13 +160,8 @@ def ingest_figures(tlog: Path, scratch: Path, repeat: int) -> dict[str, Any]:
     from companion_core.registry import load_registry
     from companion_core.telemetry.mavlink import MavlinkSource
     from companion_core.telemetry.mavlink.columns import dialect_module
-    from companion_core.telemetry.mavlink.tlog import TlogReader
 
-    reader = TlogReader(tlog)
-    try:
-        data = b"".join(record.packet for record in reader)
-    finally:
-        reader.close()
+    data = b"".join(packets_of(tlog))
     chunks = [data[i:i + CHUNK] for i in range(0, len(data), CHUNK)]
     dialect = dialect_module("ardupilotmega", 2)
     registry = load_registry()

@@ -22,7 +22,6 @@ import json
 import re
 import subprocess
 import sys
-import tempfile
 import time
 import urllib.request
 from collections.abc import Sequence
@@ -39,15 +38,6 @@ CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-q
                  "--no-first-run", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync"]
 NO_STATUS = "companion_core.status.publisher:INTERVAL_S=0"
-TMPFS = Path("/dev/shm")
-"""Where the status file goes in the benchmark: tmpfs, as /run is on a Raspberry Pi (this
-machine's /run and /tmp are ext4, where replacing a file by rename costs a data flush)."""
-
-
-def runtime_directory(on: str) -> Any:
-    """A scratch runtime directory on ``tmpfs`` or ``ext4`` (beside the logs)."""
-    where = TMPFS if on == "tmpfs" and TMPFS.is_dir() else None
-    return tempfile.TemporaryDirectory(prefix="companion-bench-run-", dir=where)
 PHASES = ("without_web", "web_idle", "web_one_browser", "without_web_again")
 
 
@@ -104,7 +94,7 @@ def same_run(warmup: float, window: float, browser_available: bool) -> dict[str,
     phases: dict[str, Any] = {}
     with (common.SimProcess() as sim,
           common.temporary_directory("companion-bench-web-") as log_dir,
-          runtime_directory("tmpfs") as runtime):
+          common.runtime_directory() as runtime):
         status = Path(runtime) / "status.json"
         duration = warmup + 4 * window + 60
         service = subprocess.Popen(
@@ -147,7 +137,7 @@ def same_run(warmup: float, window: float, browser_available: bool) -> dict[str,
 def publisher_run(warmup: float, window: float, publishing: bool, on: str = "tmpfs") -> float:
     with (common.SimProcess() as sim,
           common.temporary_directory("companion-bench-web-") as log_dir,
-          runtime_directory(on) as runtime):
+          common.runtime_directory(tmpfs=on == "tmpfs") as runtime):
         proc = subprocess.Popen(
             common.service_command(autopilot=sim.connection, log_dir=log_dir,
                                    duration=warmup + window + 5,
@@ -175,7 +165,7 @@ def publish_cost(calls: int) -> dict[str, float]:
     from companion_core.status.publisher import StatusPublisher
 
     with (common.temporary_directory("companion-bench-web-") as log_dir,
-          runtime_directory("tmpfs") as runtime):
+          common.runtime_directory() as runtime):
         settings = load_config(None, {"log.directory": str(log_dir)}, environ={}).settings
         runner, world = build(settings, load_registry(), sim=True, schedule="armed")
         stop = threading.Event()

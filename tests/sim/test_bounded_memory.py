@@ -14,8 +14,8 @@ import pytest
 
 from companion_core.clock import SimClock
 from companion_core.emulation import history
-from companion_core.emulation.bus import EmulatedBus
 from companion_core.emulation.history import History
+from companion_core.emulation.simulated import simulated_bus
 from companion_core.registry import load_registry
 from companion_core.sim.recording import profile_streams
 from companion_core.sim.vehicle import SimulatedVehicle
@@ -52,16 +52,12 @@ def test_every_emulated_chip_stops_growing(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setattr(history, "HISTORY_LIMIT", LIMIT)
     registry = load_registry()
     clock = SimClock(0.0)
-    bus = EmulatedBus(number=1, clock=clock)
-    pairs = []
-    for emulator in registry.emulators.values():
-        chip = emulator.simulated(seed=1)
-        bus.attach(chip)
-        pairs.append((registry.sensor(emulator.sensor), chip))
+    bus = simulated_bus(registry, clock=clock, seed=1)  # the chips of `companion log --sim`
     clock.advance(2.0)  # powered up
     drivers = []
-    for cls, chip in pairs:
-        driver = cls(bus, chip.address, cls.Options())
+    for address, chip in bus.chips.items():
+        cls = registry.sensor(chip.sensor)
+        driver = cls(bus, address, cls.Options())
         driver.open()
         drivers.append((driver, chip))
 
