@@ -38,7 +38,7 @@ from paho.mqtt.enums import MQTTErrorCode
 from companion_core.sinks.files import LogFile, list_logs
 from companion_plugin_mqtt.connection import authenticate, make_client, refusal_text
 from companion_plugin_mqtt.options import MqttOptions
-from companion_plugin_mqtt.records import count_records, header_of, read_records
+from companion_plugin_mqtt.records import count_records, finished_rows, header_of, read_records
 from companion_plugin_mqtt.state import DeliveryState, Progress
 from companion_plugin_mqtt.topics import Topics
 
@@ -71,6 +71,7 @@ class Track:
     batches: collections.deque[Batch] = dataclasses.field(default_factory=collections.deque)
     finished_rows: int | None = None  # from a finished sidecar
     meta_sig: tuple[int, int] | None = None  # the sidecar version seen last
+    meta_payload: bytes | None = None  # its bytes, until the broker acknowledged them
     meta_inflight: tuple[int, int] | None = None
     next_try: float = 0.0  # nothing to send before this (new rows are looked for then)
     retry_at: float = 0.0
@@ -321,6 +322,8 @@ class Publisher:
                     track.progress.meta = item
                     track.meta_inflight = None
                     self._dirty = True
+                    if item == track.meta_sig:
+                        track.meta_payload = None
             while track.batches and track.batches[0].acked:
                 batch = track.batches.popleft()
                 track.progress.rows = batch.first + batch.rows
@@ -352,7 +355,8 @@ class Publisher:
             self._rescan_at = now + RESCAN_INTERVAL
             self._scan()
         for track in list(self.tracks.values()):
-            self._read_sidecar(track)
+            if track.finished_rows is None:  # a finished sidecar is never written again
+                self._read_sidecar(track)
 
     def _scan(self) -> None:
         logs = list_logs(self.directory)
@@ -406,12 +410,15 @@ class Publisher:
         if sig == track.meta_sig:
             return
         try:
-            data = json.loads(track.logfile.sidecar.read_bytes())
+            payload = track.logfile.sidecar.read_bytes()
+            data = json.loads(payload)
         except (OSError, ValueError):
             return  # being replaced: read again next time
+        if not isinstance(data, dict):
+            return
         track.meta_sig = sig
-        if data.get("finished") and isinstance(data.get("rows"), int):
-            track.finished_rows = data["rows"]
+        track.meta_payload = None if sig == track.progress.meta else payload
+        track.finished_rows = finished_rows(data)
 
     def _open(self, track: Track) -> bool:
         """Open the log and check the stored cursor against it; False when it is gone."""
@@ -476,6 +483,11 @@ class Publisher:
         order = sorted(self.tracks.values(), key=lambda t: (t is not live, t.logfile.index))
         self._backlog = False
         for track in order:
+            if track is not live and not (self._has_room() and self._may_spend(False)):
+                # the older logs wait their turn unopened: a backfill of a thousand logs must
+                # not hold a thousand descriptors (or queue a thousand sidecars) at once
+                self._backlog = True
+                break
             if track.retry_at > now or not self._open(track):
                 continue
             self._publish_meta(track)
@@ -495,11 +507,8 @@ class Publisher:
 
     def _publish_meta(self, track: Track) -> None:
         sig = track.meta_sig
-        if sig is None or sig == track.progress.meta or sig == track.meta_inflight:
-            return
-        try:
-            payload = track.logfile.sidecar.read_bytes()
-        except OSError:
+        payload = track.meta_payload
+        if payload is None or sig is None or sig in (track.progress.meta, track.meta_inflight):
             return
         info = self.client.publish(self.topics.meta(track.stem), payload, qos=1, retain=True)
         self.inflight[info.mid] = (track, sig)

@@ -30,10 +30,15 @@ from paho.mqtt.enums import MQTTErrorCode
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
-from companion_core.sinks.files import FileOps, fsync_directory, write_all
+from companion_core.sinks.files import FileOps, fsync_directory, write_all, write_atomic
 from companion_plugin_mqtt.connection import authenticate, make_client, refusal_text
 from companion_plugin_mqtt.options import BrokerOptions
-from companion_plugin_mqtt.records import complete_records, count_records, header_of
+from companion_plugin_mqtt.records import (
+    complete_records,
+    count_records,
+    finished_rows,
+    header_of,
+)
 from companion_plugin_mqtt.topics import parse
 
 log = logging.getLogger("companion.mirror")
@@ -328,22 +333,11 @@ def _nth_record_end(fd: int, start: int, rows: int) -> tuple[int, int]:
 
 def _finished_rows(sidecar: bytes) -> int | None:
     try:
-        data = json.loads(sidecar)
+        return finished_rows(json.loads(sidecar))
     except ValueError:
         return None
-    rows = data.get("rows") if isinstance(data, dict) else None
-    return rows if data.get("finished") and isinstance(rows, int) else None
 
 
 def _replace(path: Path, payload: bytes) -> None:
     """Replace ``path`` with exactly ``payload``, atomically (a crash leaves one version)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
-    try:
-        write_all(FileOps(), fd, payload)
-        os.fdatasync(fd)
-    finally:
-        os.close(fd)
-    with contextlib.suppress(FileNotFoundError):
-        os.chmod(path, 0o644)
-    os.replace(tmp, path)
+    write_atomic(path, payload, FileOps(), 0o644, path.with_name(f".{path.name}.tmp"))

@@ -175,8 +175,9 @@ class MqttOptions(BrokerOptions):
     @field_validator("vehicle")
     @classmethod
     def _vehicle(cls, value: str | None) -> str | None:
-        if value is not None and not TOPIC_WORD.fullmatch(value):
-            raise ValueError("letters, digits, '_', '.' and '-' only (it is one topic level)")
+        if value is not None and (not TOPIC_WORD.fullmatch(value) or value in (".", "..")):
+            raise ValueError("letters, digits, '_', '.' and '-' only (it is one topic level, and "
+                             "a folder name on the ground: not '.' or '..')")
         return value
 
     @field_validator("prefix")

@@ -8,6 +8,7 @@ tells inside from outside. Rows are published and rebuilt as the exact bytes of 
 from __future__ import annotations
 
 import os
+from typing import Any
 
 QUOTE = b'"'
 NEWLINE = b"\n"
@@ -67,3 +68,12 @@ def count_records(fd: int, start: int, stop: int) -> tuple[int, int]:
         rows += count
         end += length
     return rows, end
+
+
+def finished_rows(sidecar: Any) -> int | None:
+    """The row count a parsed sidecar declares final, or None while the log is not finished
+    (or for anything that is not a sidecar: a subscriber's payload is never trusted)."""
+    if not isinstance(sidecar, dict) or not sidecar.get("finished"):
+        return None
+    rows = sidecar.get("rows")
+    return rows if isinstance(rows, int) and not isinstance(rows, bool) else None

@@ -69,7 +69,7 @@ class DeliveryState:
             return cls(path, target, existed=True)
         files = {}
         for name, entry in (data.get("files") or {}).items():
-            with contextlib.suppress(TypeError, ValueError, KeyError):
+            with contextlib.suppress(AttributeError, TypeError, ValueError, KeyError):
                 meta = entry.get("meta")
                 files[str(name)] = Progress(int(entry["rows"]), int(entry["offset"]),
                                             (int(meta[0]), int(meta[1])) if meta else None,

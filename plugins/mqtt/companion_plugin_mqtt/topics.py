@@ -18,6 +18,9 @@ import re
 import secrets
 from pathlib import Path
 
+from companion_core.sinks.files import FileOps, fsync_directory, write_atomic
+from companion_plugin_mqtt.options import TOPIC_WORD
+
 MACHINE_ID_FILES = (Path("/etc/machine-id"), Path("/var/lib/dbus/machine-id"))
 APP_KEY = b"companion-plugin-mqtt vehicle id"
 """systemd asks that the machine id itself never leaves the machine: what is published is an
@@ -58,7 +61,7 @@ def parse(topic: str, prefix: str) -> Parsed | None:
     if not topic.startswith(prefix + "/"):
         return None
     parts = topic[len(prefix) + 1:].split("/")
-    if not parts or not re.fullmatch(r"[A-Za-z0-9_.-]+", parts[0]) or parts[0] in (".", ".."):
+    if not TOPIC_WORD.fullmatch(parts[0]) or parts[0] in (".", ".."):
         return None
     if len(parts) == 2 and parts[1] == "status":
         return Parsed(parts[0], "status")
@@ -95,5 +98,8 @@ def default_vehicle_id(directory: Path) -> str:
         pass
     made = f"cm-{secrets.token_hex(6)}"
     directory.mkdir(parents=True, exist_ok=True)
-    kept.write_text(made + "\n", encoding="ascii")
+    # atomic and synced: a power cut right after the first start must not leave an empty file
+    # (the vehicle would come back under another id)
+    write_atomic(kept, f"{made}\n".encode(), FileOps(), 0o644, directory / f"{kept.name}.tmp")
+    fsync_directory(directory)
     return made

@@ -74,3 +74,27 @@ def test_the_outage_backlog_waits_on_disk_not_in_memory(own_broker, make_vehicle
     wait_until(path.exists, what="the state file (synced once a second)")
     (entry,) = json.loads(path.read_text())["files"].values()
     assert entry["rows"] == 10 and entry["done"] is False
+
+
+def test_a_large_backfill_opens_the_logs_one_at_a_time(broker, make_vehicle, tmp_path) -> None:
+    """A Pi with years of logs meets a broker for the first time: the logs are sent oldest
+    first, and the ones waiting their turn are not held open (a thousand of them would run
+    the service out of file descriptors)."""
+    from companion_plugin_mqtt.delivery import Publisher
+    from companion_plugin_mqtt.options import MqttOptions
+
+    logs = tmp_path / "logs"
+    for _ in range(8):  # eight flights with no broker
+        earlier = make_vehicle(broker.options(host="127.0.0.1", port=1), directory=logs)
+        earlier.fly(30.0)
+        earlier.land()
+    options = MqttOptions.model_validate(broker.options(vehicle="backfill", catchup_rate=0.5))
+    publisher = Publisher(logs, options, vehicle="backfill", rate=0.5)
+    publisher.start()
+    try:
+        wait_until(lambda: publisher.rows_acked > 0, what="the first rows acknowledged")
+        assert len(publisher.tracks) == 8
+        opened = [name for name, track in publisher.tracks.items() if track.fd is not None]
+        assert opened == [min(publisher.tracks)]  # the oldest, and only it
+    finally:
+        publisher.stop()
