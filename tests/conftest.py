@@ -10,6 +10,9 @@ from companion_core import state
 from companion_core.clock import SimClock
 from companion_core.emulation import EmulatedBus
 
+_SESSION_RUNTIME = pytest.StashKey[str]()
+"""The runtime directory of the whole session (removed at its end)."""
+
 
 @pytest.fixture
 def clock() -> SimClock:
@@ -44,3 +47,12 @@ def pytest_configure(config: pytest.Config) -> None:
     import tempfile
 
     os.environ["RUNTIME_DIRECTORY"] = tempfile.mkdtemp(prefix="companion-test-run-")
+    config.stash[_SESSION_RUNTIME] = os.environ["RUNTIME_DIRECTORY"]
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    import shutil
+
+    directory = config.stash.get(_SESSION_RUNTIME, None)
+    if directory is not None:  # nothing of the session's left in /tmp
+        shutil.rmtree(directory, ignore_errors=True)
