@@ -56,10 +56,12 @@ def test_the_end_of_a_replayed_tlog_ends_the_run_with_every_file_finished(tmp_pa
 def test_emulated_sensors_against_a_real_autopilot_link(tmp_path) -> None:
     with SimulatedVehicle(armed_schedule="armed", heartbeat_hz=5.0) as autopilot:
         logs = tmp_path / "logs"
+        runtime = tmp_path / "run"
         done = subprocess.run(
             [COMPANION, "log", "--sim-sensors", "--connection", autopilot.device, "--log-dir",
              str(logs), "--duration", "4"],
-            capture_output=True, text=True, timeout=60, env=isolated(tmp_path))
+            capture_output=True, text=True, timeout=60,
+            env={**isolated(tmp_path), "RUNTIME_DIRECTORY": str(runtime)})
         interval_requests = autopilot.interval_requests
     assert done.returncode == 0, done.stderr
     assert "simulated sensors" in done.stderr and "simulated vehicle" not in done.stderr
@@ -71,6 +73,10 @@ def test_emulated_sensors_against_a_real_autopilot_link(tmp_path) -> None:
     assert {r["state"] for r in log.rows} == {"armed"}
     assert interval_requests  # the streams were asked of that autopilot
     assert log.sidecar["autopilot"]["system_id"] == 1
+    # the live page says what the sidecar says: a run with simulated sensors is simulated
+    assert log.sidecar["simulated"] is True
+    status = json.loads((runtime / "status.json").read_text())
+    assert status["simulated"] is True and status["running"] is False
 
 
 def test_named_values_reach_the_ground_station_at_the_configured_rate(tmp_path) -> None:
