@@ -123,7 +123,7 @@ def companion(
 
 @app.command("version")
 def version(
-    as_json: Annotated[bool, typer.Option("--json", help="One JSON document on stdout")] = False,
+    as_json: common.JsonOption = False,
 ) -> None:
     """Print the companion-core version and plugin API version."""
     if as_json:

@@ -19,7 +19,7 @@ import json
 import logging
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from typing import TYPE_CHECKING, Any, ClassVar, NoReturn, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, NoReturn, TypeVar
 
 import typer
 from typer.core import TyperCommand, TyperGroup
@@ -37,6 +37,12 @@ EXIT_ERROR = 1
 EXIT_USAGE = 2
 EXIT_UNAVAILABLE = 3
 EXIT_INTERRUPTED = 130
+
+# Options spelt the same in every command that has them
+JsonOption = Annotated[bool, typer.Option("--json", help="One JSON document on stdout")]
+VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging")]
+FrameOption = Annotated[str | None, typer.Option(
+    "--frame", help="Stream profile: rover, plane, copter, custom (mavlink.frame)")]
 """128 + SIGINT, as shells report a command stopped with Ctrl-C."""
 
 

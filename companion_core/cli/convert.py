@@ -14,7 +14,15 @@ from typing import Annotated, Any
 
 import typer
 
-from companion_core.cli.common import EXIT_ERROR, EXIT_USAGE, fail, registry
+from companion_core.cli.common import (
+    EXIT_ERROR,
+    EXIT_USAGE,
+    FrameOption,
+    JsonOption,
+    VerboseOption,
+    fail,
+    registry,
+)
 from companion_core.config import ConfigError, load_config
 from companion_core.errors import CompanionError
 
@@ -35,14 +43,13 @@ def convert(
     config: Annotated[Path | None, typer.Option(
         "--config", help="Configuration file: its mavlink and log sections apply (messages, "
         "instances, components, rate, when...)")] = None,
-    frame: Annotated[str | None, typer.Option(
-        "--frame", help="Stream profile: rover, plane, copter, custom (mavlink.frame)")] = None,
+    frame: FrameOption = None,
     rate: Annotated[float | None, typer.Option(
         "--rate", help="Rows per second, Hz (log.rate)")] = None,
     when: Annotated[str | None, typer.Option(
         "--when", help="armed: a file per arming (default); always: one file per log")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="One JSON document on stdout")] = False,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging")] = False,
+    as_json: JsonOption = False,
+    verbose: VerboseOption = False,
 ) -> None:
     """Convert .tlog files into the CSV files and sidecars `companion log` would have written."""
     from companion_core.convert import convert_tlog, describe

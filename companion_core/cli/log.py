@@ -24,7 +24,15 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from companion_core.cli.common import EXIT_ERROR, EXIT_INTERRUPTED, EXIT_USAGE, fail, registry
+from companion_core.cli.common import (
+    EXIT_ERROR,
+    EXIT_INTERRUPTED,
+    EXIT_USAGE,
+    FrameOption,
+    VerboseOption,
+    fail,
+    registry,
+)
 from companion_core.config import ConfigError, check_plugins, load_config
 from companion_core.errors import CompanionError
 
@@ -116,8 +124,7 @@ def log_command(
         "tcp:HOST:PORT (mavlink.connection)")] = None,
     baud: Annotated[int | None, typer.Option(
         "--baud", help="Serial baud rate (mavlink.baud)")] = None,
-    frame: Annotated[str | None, typer.Option(
-        "--frame", help="Stream profile: rover, plane, copter, custom (mavlink.frame)")] = None,
+    frame: FrameOption = None,
     bus: Annotated[list[int] | None, typer.Option(
         "--bus", help="I2C bus number; repeat for several (i2c.buses)")] = None,
     log_dir: Annotated[Path | None, typer.Option(
@@ -142,7 +149,7 @@ def log_command(
     sim_schedule: Annotated[str | None, typer.Option(
         "--sim-schedule", help="With --sim or --sim-vehicle: the vehicle's arming script, "
         "repeating, e.g. 'disarmed:5,armed:15' (the default)")] = None,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging")] = False,
+    verbose: VerboseOption = False,
 ) -> None:
     """Log every sensor and the autopilot's telemetry to one CSV per arming."""
     given: dict[str, Any] = {

@@ -26,7 +26,14 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 
-from companion_core.cli.common import EXIT_ERROR, EXIT_USAGE, fail, renamed, stderr
+from companion_core.cli.common import (
+    EXIT_ERROR,
+    EXIT_USAGE,
+    JsonOption,
+    fail,
+    renamed,
+    stderr,
+)
 from companion_core.logs.catalog import list_directory, open_log, service_directories
 from companion_core.logs.model import LogError, LogInfo, LogUsageError
 from companion_core.sinks.files import LogFile
@@ -45,7 +52,6 @@ OLD_NAMES = renamed({"--dir": "--log-dir"})
 ConfigOption = Annotated[Path | None, typer.Option(
     "--config", help="Configuration file that sets log.directory (default: $COMPANION_CONFIG, "
     "/etc/companion/companion.toml, ~/.config/companion/companion.toml)")]
-JsonOption = Annotated[bool, typer.Option("--json", help="One JSON document on stdout")]
 LogArgument = Annotated[str, typer.Argument(
     metavar="LOG", help="The log's index (7 or 00007, see `companion logs list`) or its path")]
 

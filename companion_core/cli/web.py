@@ -23,7 +23,7 @@ from typing import Annotated
 
 import typer
 
-from companion_core.cli.common import EXIT_ERROR, EXIT_USAGE, fail
+from companion_core.cli.common import EXIT_ERROR, EXIT_USAGE, VerboseOption, fail
 from companion_core.cli.logs import OLD_NAMES, ConfigOption, DirOption, log_directory
 
 log = logging.getLogger("companion.web")
@@ -52,7 +52,7 @@ def web_command(
     status_file: Annotated[Path | None, typer.Option(
         "--status-file", help="The status file of `companion log` (default: "
         "/run/companion/status.json if it exists, else this user's)")] = None,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging")] = False,
+    verbose: VerboseOption = False,
 ) -> None:
     """Serve the live page and the flights (read-only) to a browser."""
     if importlib.util.find_spec("starlette") is None or importlib.util.find_spec(
