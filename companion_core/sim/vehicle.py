@@ -18,7 +18,8 @@ What it does, like an ArduPilot autopilot (system 1, component 1 by default):
 * Answers MAV_CMD_SET_MESSAGE_INTERVAL with COMMAND_ACK: ACCEPTED, or UNSUPPORTED for a message
   id the dialect lacks or that is listed in ``unsupported``; then streams the message at the
   requested rate (param2 µs; -1 stops it, 0 restores the default). Answers
-  MAV_CMD_REQUEST_MESSAGE (AUTOPILOT_VERSION or any other message, once) and
+  MAV_CMD_REQUEST_MESSAGE (AUTOPILOT_VERSION, HEARTBEAT (held back too while heartbeats are
+  paused) or any other message, once) and
   MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES. Other commands: UNSUPPORTED.
 * Streams ``default_streams`` (SYSTEM_TIME at 1 Hz unless told otherwise) without being asked.
 * Optional extra components (``components``), each deliberately reporting the *opposite* armed
@@ -691,6 +692,15 @@ class SimulatedVehicle:
         self._flush(now)
 
     def _heartbeats(self, armed: bool) -> None:
+        self._heartbeat(armed)
+        for peer in self._peers:
+            decoy = 0 if armed else MAV_MODE_FLAG_SAFETY_ARMED  # the opposite of the vehicle
+            self._send(peer.mav, peer.mav.heartbeat_encode(
+                peer.mav_type, peer.autopilot, decoy | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0,
+                MAV_STATE_ACTIVE))
+
+    def _heartbeat(self, armed: bool) -> None:
+        """The autopilot's own HEARTBEAT, periodic or requested."""
         spec = self.model.spec
         base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
         if armed:
@@ -702,11 +712,6 @@ class SimulatedVehicle:
         state = MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY
         self._send(self._mav, self._mav.heartbeat_encode(
             spec.mav_type, MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode, state))
-        for peer in self._peers:
-            decoy = 0 if armed else MAV_MODE_FLAG_SAFETY_ARMED  # the opposite of the vehicle
-            self._send(peer.mav, peer.mav.heartbeat_encode(
-                peer.mav_type, peer.autopilot, decoy | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0,
-                MAV_STATE_ACTIVE))
 
     def _stream(self, name: str, boot_ms: int, unix_us: int, armed: bool) -> None:
         if name == "SYSTEM_TIME" and (self.gps_time_after is None
@@ -778,6 +783,11 @@ class SimulatedVehicle:
             boot_ms = max(0, int((now - self._boot_t0) * 1000))
             if name == "AUTOPILOT_VERSION":
                 self._send(self._mav, self._version())
+            elif name == "HEARTBEAT":
+                if now < self._heartbeats_paused_until:  # the radio holds this one back too
+                    self.counters["heartbeats_held"] += 1
+                else:
+                    self._heartbeat(self._armed)
             elif name is not None:
                 self._stream(name, boot_ms, self.unix_us(now), self._armed)
 

@@ -19,6 +19,7 @@ from companion_core.sim.model import HOME
 from companion_core.telemetry.base import LinkState
 from companion_core.telemetry.mavlink import MavlinkSource, stream_plan
 from companion_core.telemetry.mavlink.profiles import NOT_REQUESTED
+from companion_core.telemetry.mavlink.streams import MAV_CMD_REQUEST_MESSAGE
 
 wait_until = SimulatedVehicle.wait_until
 DECOYS = ["gcs", "gimbal", "radio", "vehicle2"]
@@ -121,6 +122,48 @@ def test_lock_streams_identity_and_messages_to_the_gcs(caplog) -> None:
         time.sleep(0.35)
         source.send_named_values({"tmp117.temperature": 22.0})
         assert wait_until(lambda: len(sim.messages("NAMED_VALUE_FLOAT")) == 2, 1.0)
+
+
+def test_the_autopilot_heartbeat_is_asked_for_not_awaited() -> None:
+    """The armed state comes with the autopilot's HEARTBEAT, sent only every second (here every
+    10 s): on opening the link the source asks for one, and locks at once."""
+    sim = SimulatedVehicle(heartbeat_hz=0.1, armed_schedule="armed")
+    sim.start()
+    source = MavlinkSource({"connection": sim.device, "heartbeat_timeout": 30.0})
+    try:
+        assert wait_until(lambda: sim.counters["packets_sent"] > 0, 2.0)
+        time.sleep(0.3)  # the periodic heartbeat has gone: the next one is 10 s away
+        source.start()
+        assert wait_until(lambda: source.status().armed is True, 5.0)
+        asks = [m for m in sim.messages("COMMAND_LONG")
+                if m.command == MAV_CMD_REQUEST_MESSAGE and m.param1 == 0]
+        assert asks and (asks[0].target_system, asks[0].target_component) == (0, 1)
+        # the ack of that request (same command as AUTOPILOT_VERSION's) answers nothing else:
+        # the version is asked for once and known
+        assert wait_until(lambda: "firmware_version" in source.status().vehicle, 3.0)
+        versions = [m for m in sim.messages("COMMAND_LONG")
+                    if m.command == MAV_CMD_REQUEST_MESSAGE and m.param1 == 148]
+        assert len(versions) == 1
+        assert len(asks) == 1  # locked: no more asking
+    finally:
+        source.stop()
+        sim.stop()
+
+
+def test_a_held_back_heartbeat_is_not_conjured_by_asking() -> None:
+    """A radio holding heartbeats back holds the requested one too: no lock until one passes."""
+    sim = SimulatedVehicle(heartbeat_hz=0.1, armed_schedule="armed")
+    sim.start()
+    source = MavlinkSource({"connection": sim.device, "heartbeat_timeout": 30.0})
+    try:
+        time.sleep(0.3)
+        sim.pause_heartbeats(60.0)
+        source.start()
+        assert wait_until(lambda: sim.counters["heartbeats_held"] >= 1, 3.0)
+        assert source.status().state is LinkState.CONNECTING and not source.status().armed
+    finally:
+        source.stop()
+        sim.stop()
 
 
 def test_arm_and_disarm_follow_the_autopilot_only() -> None:

@@ -9,11 +9,12 @@ tuple (with "unknown" values blanked and float32 values shortened) happens in ``
 once per new message per group, and is cached, so a 100 Hz snapshot of a 10 Hz stream converts
 each message once and a 5 Hz snapshot of a 50 Hz stream converts one message in ten.
 
-The same thread sends our HEARTBEAT (1 Hz), the periodic STATUSTEXT, the SET_MESSAGE_INTERVAL
-requests (one at a time, each waiting for its COMMAND_ACK) and whatever other threads queued
-with ``send_status_text``/``send_named_values``. ``snapshot()`` and ``status()`` only read
-memory; they never wait on the link. ``feed()`` folds bytes in without a thread, on any time
-base (``companion convert``, tests).
+The same thread sends our HEARTBEAT (1 Hz), a request for the autopilot's HEARTBEAT while none
+is locked onto (so the first row need not wait for its next 1 Hz beat), the periodic
+STATUSTEXT, the SET_MESSAGE_INTERVAL requests (one at a time, each waiting for its
+COMMAND_ACK) and whatever other threads queued with ``send_status_text``/``send_named_values``.
+``snapshot()`` and ``status()`` only read memory; they never wait on the link. ``feed()``
+folds bytes in without a thread, on any time base (``companion convert``, tests).
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ from companion_core.telemetry.mavlink.named_values import NamedValueForwarder
 from companion_core.telemetry.mavlink.options import MAX_INSTANCES, MavlinkOptions
 from companion_core.telemetry.mavlink.profiles import NOT_REQUESTED, stream_plan
 from companion_core.telemetry.mavlink.sentinels import message_sentinels
-from companion_core.telemetry.mavlink.streams import StreamRequests
+from companion_core.telemetry.mavlink.streams import MAV_CMD_REQUEST_MESSAGE, StreamRequests
 from companion_core.telemetry.mavlink.timesync import AutopilotClock
 from companion_core.telemetry.mavlink.tracker import MAV_COMP_ID_AUTOPILOT1, LinkTracker
 
@@ -292,6 +293,7 @@ class MavlinkSource(TelemetrySource):
         self._last_error: str | None = None
         self._link: Link | None = None
         self._link_fresh = False
+        self._hello_until: float | None = None  # the answer to our HEARTBEAT request is due by
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._replay_done = threading.Event()
@@ -642,10 +644,24 @@ class MavlinkSource(TelemetrySource):
                 boot_ms = int(self._clock.monotonic() * 1000) & 0xFFFFFFFF
                 self._send(tx.named_value_float_encode(boot_ms, a, b))
 
-    def _send_heartbeat(self) -> None:
+    def _send_heartbeat(self, now: float) -> None:
         self._send(self._tx.heartbeat_encode(
             MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
         ))
+        if not self._tracker.locked or self._tracker.state(now) is LinkState.LOST:
+            self._ask_for_heartbeat(now)
+
+    def _ask_for_heartbeat(self, now: float) -> None:
+        """MAV_CMD_REQUEST_MESSAGE for HEARTBEAT, to every autopilot (or the configured system):
+        the autopilot answers at once with the heartbeat that says whether it is armed, instead
+        of up to a second later (ArduPilot and PX4 send any streamed message on request). Sent
+        with our own heartbeat while no autopilot is locked onto or its link is lost."""
+        target = self.options.target_system or 0
+        self._send(self._tx.command_long_encode(
+            target, MAV_COMP_ID_AUTOPILOT1, MAV_CMD_REQUEST_MESSAGE, 0,
+            float(_MSG_HEARTBEAT), 0, 0, 0, 0, 0, 0,
+        ))
+        self._hello_until = now + self._requests.ack_timeout
 
     # --- the receive thread ----------------------------------------------------------------
 
@@ -740,7 +756,7 @@ class MavlinkSource(TelemetrySource):
             timeout = MAX_WAIT
             if link.writable:
                 if now + slack >= next_heartbeat:
-                    self._send_heartbeat()
+                    self._send_heartbeat(now)
                     next_heartbeat = max(next_heartbeat + HEARTBEAT_PERIOD, now + slack)
                 if self.options.status_text and now + slack >= next_status:
                     if self._tracker.locked:
@@ -862,6 +878,9 @@ class MavlinkSource(TelemetrySource):
             if msg_id == _MSG_HEARTBEAT:
                 self._heartbeat(msg, now)
                 system, component = tracker.system, tracker.component
+            elif (msg_id == _MSG_COMMAND_ACK and self._hello_until is not None
+                  and self._answers_hello(msg, now)):
+                continue
             if src_system != system:
                 continue
             # the autopilot's own table, or that of a component configured for some messages
@@ -984,6 +1003,19 @@ class MavlinkSource(TelemetrySource):
         if silent:
             log.info("requesting silent streams again: %s", ", ".join(silent))
             self._requests.resend(silent)
+
+    def _answers_hello(self, msg: Any, now: float) -> bool:
+        """True for the autopilot's COMMAND_ACK of our HEARTBEAT request (before or after the
+        lock): it names only the command, which AUTOPILOT_VERSION's request shares, so the
+        first such ack from an autopilot component within ``ack_timeout`` is the hello's."""
+        if self._hello_until is not None and now > self._hello_until:
+            self._hello_until = None
+        if (self._hello_until is None or msg.command != MAV_CMD_REQUEST_MESSAGE
+                or msg.get_srcComponent() != MAV_COMP_ID_AUTOPILOT1
+                or msg.target_system not in (0, self._tx.srcSystem)):
+            return False
+        self._hello_until = None
+        return True
 
     def _ack(self, msg: Any, now: float) -> None:
         ours = (msg.target_system in (0, self._tx.srcSystem)
