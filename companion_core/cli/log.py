@@ -17,7 +17,6 @@ import logging
 import os
 import signal
 import sys
-import threading
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Annotated, Any
@@ -35,6 +34,7 @@ from companion_core.cli.common import (
 )
 from companion_core.config import ConfigError, check_plugins, load_config
 from companion_core.errors import CompanionError
+from companion_core.stopflag import StopFlag, StopSignal
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -83,7 +83,7 @@ def setup_logging(verbose: bool, console: Console | None) -> logging.Handler:
     return handler
 
 
-def install_signal_handlers(stop: threading.Event,
+def install_signal_handlers(stop: StopSignal,
                             received: list[int] | None = None) -> dict[int, Any]:
     """SIGTERM and SIGINT stop the loop (the file is closed cleanly); a second one aborts.
 
@@ -193,7 +193,7 @@ def log_command(
 
         console = Console()
     handler = setup_logging(verbose, console if live and sys.stderr.isatty() else None)
-    stop = threading.Event()
+    stop = StopFlag()
     received: list[int] = []
     previous = install_signal_handlers(stop, received)
     try:
@@ -212,7 +212,7 @@ def log_command(
 
 
 def serve(
-    settings: Any, reg: Any, stop: threading.Event, *, sim: bool, schedule: str | None,
+    settings: Any, reg: Any, stop: StopSignal, *, sim: bool, schedule: str | None,
     duration: float | None, console: Console | None, sim_sensors: bool | None = None,
     sim_vehicle: bool | None = None,
 ) -> None:

@@ -39,6 +39,7 @@ from companion_core.runner.health import Backoff, Health
 from companion_core.runner.sensors import SensorSlot
 from companion_core.schedule import BUS_LEAD, RowSchedule
 from companion_core.sensor import DeviceInfo, Sensor
+from companion_core.stopflag import StopSignal
 
 log = logging.getLogger("companion.bus")
 
@@ -295,13 +296,13 @@ class BusWorker:
 
     # --- threads ------------------------------------------------------------------------------
 
-    def start(self, stop: threading.Event) -> None:
+    def start(self, stop: StopSignal) -> None:
         self._thread = threading.Thread(
             target=self._run, args=(stop,), name=f"companion-bus-{self.number}", daemon=True
         )
         self._thread.start()
 
-    def _run(self, stop: threading.Event) -> None:
+    def _run(self, stop: StopSignal) -> None:
         while not stop.is_set():
             now = self.clock.monotonic()
             due = self.next_due()

@@ -44,6 +44,7 @@ from companion_core.schedule import RowSchedule
 from companion_core.sensor import DeviceInfo, Sensor, instance_group
 from companion_core.sinks.base import Row, Session, Sink, SinkFile
 from companion_core.state import StateDirectory, sensor_key
+from companion_core.stopflag import StopFlag, StopSignal
 from companion_core.telemetry.base import Latest, LinkState, LinkStatus, TelemetrySource
 
 log = logging.getLogger("companion.runner")
@@ -190,7 +191,7 @@ class Runner:
             self._all_slots, interval=settings.sensors.compensation_interval,
             enabled=settings.sensors.compensation,
         )
-        self.stop_event = threading.Event()
+        self.stop_event: StopSignal = StopFlag()
         self.session: Session | None = None
         self.sessions = 0
         self.missed_ticks = 0
@@ -665,7 +666,7 @@ class Runner:
             for worker in self.workers:
                 worker.start(self.stop_event)
 
-    def run(self, duration: float | None = None, stop: threading.Event | None = None) -> str:
+    def run(self, duration: float | None = None, stop: StopSignal | None = None) -> str:
         """Run the row loop on the real clock until ``stop`` is set or ``duration`` seconds pass.
 
         Returns why it stopped. Rows are due at ``t0 + k/rate``: with a duration of 3 s at 5 Hz

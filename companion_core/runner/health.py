@@ -68,6 +68,7 @@ class FaultCounts:
                               for f in dataclasses.fields(self)})
 
     def as_dict(self) -> dict[str, Any]:
-        data = dataclasses.asdict(self)
-        data["outage_s"] = round(data["outage_s"], 3)
-        return data
+        # every field is a number: no deep copy (dataclasses.asdict) for a once-a-second status
+        return {"glitches": self.glitches, "outages": self.outages,
+                "outage_s": round(self.outage_s, 3), "reinits": self.reinits,
+                "brownouts": self.brownouts}

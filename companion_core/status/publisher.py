@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
+import functools
 import json
 import logging
 import math
@@ -28,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from companion_core.clock import SYSTEM_CLOCK
+from companion_core.readings import Column
 from companion_core.runner.core import Runner, RunnerStatus, SensorStatus, TickInfo
 from companion_core.sinks.files import list_logs
 from companion_core.status.channel import (
@@ -39,6 +41,7 @@ from companion_core.status.channel import (
     status_file,
     write_atomic,
 )
+from companion_core.stopflag import StopFlag
 
 log = logging.getLogger("companion.status")
 
@@ -50,13 +53,31 @@ USAGE_INTERVAL_S = 10.0
 _SENSOR_FIELDS = {f.name for f in dataclasses.fields(SensorStatus)} | {"counts"}
 
 
+@functools.lru_cache(maxsize=16)
+def _extra_fields(kind: type) -> tuple[str, ...]:
+    """Fields a later SensorStatus (a subclass) carries beyond those the document names."""
+    return tuple(f.name for f in dataclasses.fields(kind) if f.name not in _SENSOR_FIELDS)
+
+
+_PLAIN_TYPES = (bool, int, str, type(None))
+
+
 def _plain(value: Any) -> Any:
     """A JSON-safe scalar: non-finite floats become None, other objects their text."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if value is None or isinstance(value, bool | int | float | str):
+    if value.__class__ in _PLAIN_TYPES:
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, bool | int | str):
         return value
     return str(value)
+
+
+@functools.lru_cache(maxsize=1024)
+def _column_entry(column: Column) -> tuple[tuple[str, Any], ...]:
+    """The constant part of one value's entry: a column's name, field, unit and type."""
+    return (("name", column.header), ("field", column.field), ("unit", column.unit),
+            ("type", column.type))
 
 
 def _round(value: float | None, digits: int = 3) -> float | None:
@@ -68,15 +89,14 @@ def sensor_document(sensor: SensorStatus) -> dict[str, Any]:
     entry: dict[str, Any] = {
         "group": sensor.group, "chip": sensor.chip, "where": sensor.where,
         "health": sensor.health, "age_s": _round(sensor.age), "error": sensor.error or None,
-        "values": [{"name": column.header, "field": column.field, "unit": column.unit,
-                    "type": column.type, "value": _plain(value)}
+        "values": [{**dict(_column_entry(column)), "value": _plain(value)}
                    for column, value in sensor.values],
     }
     # The fault counters (glitches, outages, ...), and any scalar a later SensorStatus carries.
-    counts = getattr(sensor, "counts", None)
+    counts = sensor.counts
     extra = dict(counts) if isinstance(counts, dict) else {}
-    extra.update({f.name: getattr(sensor, f.name) for f in dataclasses.fields(sensor)
-                  if f.name not in _SENSOR_FIELDS})
+    for name in _extra_fields(type(sensor)):
+        extra[name] = getattr(sensor, name)
     entry["counts"] = {k: _plain(v) for k, v in extra.items()
                        if isinstance(v, bool | int | float | str) or v is None}
     return entry
@@ -137,7 +157,7 @@ class StatusPublisher:
         self.published = 0
         self._due: float | None = None  # the next document's tick (threaded=False)
         self._ticks = 0  # row-loop ticks seen (threaded): the thread publishes while it grows
-        self._stop = threading.Event()
+        self._stop = StopFlag()
         self._thread: threading.Thread | None = None
         self._lock_fd: int | None = None
         self._problem: str | None = None

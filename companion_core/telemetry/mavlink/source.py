@@ -31,6 +31,7 @@ from typing import Any
 from companion_core.clock import SYSTEM_CLOCK, Clock
 from companion_core.readings import Column
 from companion_core.schedule import LINK_LEAD, RowSchedule
+from companion_core.stopflag import StopFlag
 from companion_core.telemetry.base import (
     Latest,
     LinkState,
@@ -295,7 +296,7 @@ class MavlinkSource(TelemetrySource):
         self._link_fresh = False
         self._hello_until: float | None = None  # the answer to our HEARTBEAT request is due by
         self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._stop = StopFlag()
         self._replay_done = threading.Event()
         self._wake: tuple[int, int] | None = None
         self._rows: RowSchedule | None = None  # the row loop's deadlines (follow_rows)
@@ -390,7 +391,7 @@ class MavlinkSource(TelemetrySource):
     def start(self) -> None:
         if self._thread is not None and self._thread.is_alive():
             raise RuntimeError("this MavlinkSource is already running; stop() it first")
-        self._stop.clear()
+        self._stop = StopFlag()  # one-way: a new one per start
         self._replay_done.clear()
         self._wake = os.pipe()
         os.set_blocking(self._wake[0], False)
