@@ -83,9 +83,16 @@ then costs one read per 50 ms instead of one per packet (the dominant CPU cost o
 at 20 ms the rover profile cost 0.4-0.5 % of a core more, see docs/performance.md). Once the
 link is settled and a row loop runs, reads follow the rows instead (``follow_rows``): one per
 row, ``LINK_LEAD`` before it."""
-BUSY_READ = 2048
-"""A read of at least this many bytes (half the kernel's 4 KiB tty buffer) means a busy link:
-then wait only BUSY_WAIT, so a saturated 921600-baud UART is drained before it overruns."""
+BUSY_READ = 3072
+"""A read of at least this many bytes (three quarters of a tty's 4 KiB line-discipline buffer,
+the most one read of a serial port returns) means more may be waiting: then read again after
+BUSY_WAIT."""
+PILE_UP = 16384
+"""Bytes allowed to arrive between two reads, at the measured byte rate, before a read comes
+early. Nothing is lost beyond it: what a read has not taken waits in the kernel's tty flip
+buffers (64 KiB before Linux 5.x, 640 KiB since: 0.7-7 s of a saturated 921600-baud UART), and
+the UART's hardware FIFO is drained by its interrupt, not by our reads. So a fast link is read
+once or twice per row, as a slow one is, instead of every few milliseconds."""
 BUSY_WAIT = 0.01
 MAX_WAIT = 0.1
 """Longest wait (s) for data, so timers, queued sends and ``stop()`` are served promptly."""
@@ -825,9 +832,8 @@ class MavlinkSource(TelemetrySource):
 
         A busy link (a read of ``BUSY_READ`` or more) is read again after ``BUSY_WAIT``. In step
         with the rows, the next read is ``LINK_LEAD`` before the next row: one wake-up per row,
-        values at most that old in it; but never so late that more than half of ``BUSY_READ``
-        would pile up at the measured byte rate (a UART's buffer must not overrun). Otherwise
-        (settling, or no row loop) ``BATCH_WAIT``.
+        values at most that old in it; but never so late that more than ``PILE_UP`` bytes would
+        pile up at the measured byte rate. Otherwise (settling, or no row loop) ``BATCH_WAIT``.
         """
         if size >= BUSY_READ:
             return BUSY_WAIT
@@ -836,7 +842,7 @@ class MavlinkSource(TelemetrySource):
         assert self._rows is not None
         wait = self._rows.next_after(now + BUSY_WAIT, LINK_LEAD) - now
         if since > 0:
-            wait = min(wait, BUSY_READ / 2 / (size / since))
+            wait = min(wait, PILE_UP / (size / since))
         return max(wait, BUSY_WAIT)
 
     def _count_sender(self, system: int, component: int, seq: int) -> None:
