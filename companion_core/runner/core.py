@@ -192,6 +192,7 @@ class Runner:
             enabled=settings.sensors.compensation,
         )
         self.stop_event: StopSignal = StopFlag()
+        self._status_key: tuple[Any, ...] | None = None  # what the STATUSTEXT line was made of
         self.session: Session | None = None
         self.sessions = 0
         self.missed_ticks = 0
@@ -531,6 +532,12 @@ class Runner:
         if setter is None:
             return
         file = self.writer.file
+        # the line changes with these only: most ticks stop here, no text is built
+        key = (self.writer.trouble, self.writer.disk_full, file, self.session is None,
+               self.state)
+        if key == self._status_key:
+            return
+        self._status_key = key
         if self.writer.trouble is not None:
             what = "disk full" if self.writer.disk_full else "write error"
             text, severity = f"Companion: NOT logging ({what})", MAV_SEVERITY_WARNING
