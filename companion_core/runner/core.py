@@ -24,7 +24,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from companion_core import state as sensor_state
-from companion_core.clock import SYSTEM_CLOCK, Clock, SimClock
+from companion_core.clock import SYSTEM_CLOCK, Clock, SimClock, SystemClock
 from companion_core.readings import Column
 from companion_core.registry import Registry
 from companion_core.runner.buses import BusOpener, BusWorker
@@ -682,6 +682,7 @@ class Runner:
         stop = stop or self.stop_event
         self.start()
         period = 1.0 / self.settings.log.rate
+        self._await_autopilot(period)
         t0 = self.clock.monotonic()
         self.schedule.start(t0)
         k = 0
@@ -715,6 +716,24 @@ class Runner:
         finally:
             self.shutdown(reason)
         return reason
+
+    def _await_autopilot(self, period: float) -> None:
+        """Start the rows when the autopilot answered, up to one row period after the start.
+
+        The first row needs its armed state, which the source has a few milliseconds after
+        opening the link (it asks for a heartbeat): a row made before that is only held, and
+        the first written one would come a whole period later. Rows made during the wait would
+        have been held too, so the wait loses nothing; without a grace for the autopilot
+        (``connect_grace = 0``: rows at once) there is no wait.
+        """
+        wait = getattr(self.source, "wait_locked", None)  # a duck-typed source may lack it
+        if wait is None or self.policy.connect_grace <= 0 or not isinstance(self.clock,
+                                                                             SystemClock):
+            return  # (on simulated time nothing would answer during a real wait)
+        try:
+            wait(period)
+        except Exception:  # the source must never stop the rows
+            log.debug("waiting for the autopilot failed", exc_info=True)
 
     def _source_finished(self) -> bool:
         return bool(self._ask("finished", False))

@@ -26,11 +26,14 @@ from companion_core import DeviceInfo, Reading, Sensor, hookimpl, quantity
 from companion_core.clock import SYSTEM_CLOCK
 from companion_core.config import load_config
 from companion_core.emulation import EmulatedBus, RegisterChip
+from companion_core.readings import Column
 from companion_core.registry import Registry
 from companion_core.runner.core import Runner
+from companion_core.runner.policy import RowState
 from companion_core.runner.writer import Writer
 from companion_core.sinks.base import Row, Session, SinkFile
 from companion_core.sinks.csv import CsvSink
+from companion_core.telemetry.base import Latest, LinkState, LinkStatus, TelemetrySource
 
 COMPANION = str(Path(sys.executable).with_name("companion"))
 
@@ -208,6 +211,70 @@ class BlockedSink:
     @property
     def current(self) -> SinkFile | None:
         return self._file
+
+
+class AnsweringAutopilot(TelemetrySource):
+    """An autopilot that answers ``delay`` s after the source starts, armed, on real time."""
+
+    name = "answering"
+
+    def __init__(self, delay: float) -> None:
+        self.delay = delay
+        self.locked = threading.Event()
+        self.waits: list[float] = []
+
+    def columns(self) -> list[Column]:
+        return []
+
+    def start(self) -> None:
+        threading.Timer(self.delay, self.locked.set).start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        pass
+
+    def status(self) -> LinkStatus:
+        if not self.locked.is_set():
+            return LinkStatus(LinkState.CONNECTING)
+        return LinkStatus(LinkState.CONNECTED, True, time.monotonic(), {"system_id": 1})
+
+    def snapshot(self) -> dict[str, Latest]:
+        return {}
+
+    def wait_locked(self, timeout: float) -> bool:
+        self.waits.append(timeout)
+        return self.locked.wait(timeout)
+
+
+def answering_runner(grace: float, delay: float) -> tuple[Runner, AnsweringAutopilot,
+                                                         list[Any]]:
+    settings = load_config(environ={}, overrides={
+        "log.rate": 2.0, "log.min_free": 0, "log.connect_grace": grace, "i2c.buses": [1],
+        "sensors.auto_detect": False,
+    }).settings
+    source = AnsweringAutopilot(delay)
+    runner = Runner(settings, Registry(),
+                    opener=lambda n: EmulatedBus(number=n, clock=SYSTEM_CLOCK),
+                    sink=BlockedSink(), source=source, clock=SYSTEM_CLOCK)
+    runner.sink.release.set()  # type: ignore[attr-defined]
+    ticks: list[Any] = []
+    runner.on_tick.append(ticks.append)
+    return runner, source, ticks
+
+
+def test_the_rows_start_when_the_autopilot_answers_not_a_period_later() -> None:
+    """The autopilot's armed state comes a moment after the link opens: the row loop's first
+    row waits for it (up to one period) instead of being held and followed a period later."""
+    runner, source, ticks = answering_runner(grace=30.0, delay=0.15)
+    runner.run(duration=1.0)
+    assert source.waits == [0.5]  # one row period at 2 Hz
+    assert ticks and ticks[0].wrote and ticks[0].state == RowState.ARMED
+
+
+def test_without_a_grace_for_the_autopilot_the_rows_start_at_once() -> None:
+    runner, source, ticks = answering_runner(grace=0.0, delay=0.15)
+    runner.run(duration=1.0)
+    assert source.waits == []
+    assert ticks[0].state == RowState.NO_AUTOPILOT and ticks[0].wrote  # logged from the start
 
 
 def test_queueing_a_row_never_waits_for_a_stalled_disk() -> None:

@@ -305,6 +305,7 @@ class MavlinkSource(TelemetrySource):
         self._thread: threading.Thread | None = None
         self._stop = StopFlag()
         self._replay_done = threading.Event()
+        self._locked = threading.Event()  # set once an autopilot is locked onto
         self._wake: tuple[int, int] | None = None
         self._rows: RowSchedule | None = None  # the row loop's deadlines (follow_rows)
         self._feed_parser: Any = None
@@ -511,6 +512,10 @@ class MavlinkSource(TelemetrySource):
         """Why the link is down or useless, while it is (the serial device is missing; bytes
         arrive but no MAVLink frame parses)."""
         return self._last_error
+
+    def wait_locked(self, timeout: float) -> bool:
+        """Block up to ``timeout`` s until an autopilot is locked onto; True if it is."""
+        return self._locked.wait(timeout)
 
     def wait_replay(self, timeout: float | None = None) -> bool:
         """Block until a tlog replay has been read to its end; True if it has."""
@@ -943,6 +948,7 @@ class MavlinkSource(TelemetrySource):
         if result.locked:
             tracker = self._tracker
             log.info("locked onto system %d component %d", tracker.system, tracker.component)
+            self._locked.set()
             if self.options.source_system is None:
                 self._tx.srcSystem = msg.get_srcSystem()
         vehicle = self._vehicle
