@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 import struct
+import types
 from pathlib import Path
 
 import pytest
@@ -17,9 +19,14 @@ from companion_core.telemetry.mavlink.columns import (
     shortest_float32,
     value_extractor,
 )
-from companion_core.telemetry.mavlink.definitions import FieldDefinition, field_definitions
+from companion_core.telemetry.mavlink.definitions import (
+    FieldDefinition,
+    field_definitions,
+    iter_derived,
+)
 from companion_core.telemetry.mavlink.profiles import PROFILES, stream_plan
 from companion_core.telemetry.mavlink.sentinels import (
+    dialect_sentinels,
     from_attribute,
     from_description,
     markdown_table,
@@ -52,6 +59,60 @@ def test_the_definitions_come_from_the_xml_shipped_with_pymavlink(dialect) -> No
     # includes, which ardupilotmega.xml includes
     assert definitions["GLOBAL_POSITION_INT"]["hdg"].invalid == "UINT16_MAX"
     assert "SIMSTATE" in definitions  # ardupilotmega's own
+
+
+def test_the_streamed_rules_are_the_rules_of_the_whole_definitions(dialect) -> None:
+    # the service derives the rules while reading (keeping no definition); the same rules come
+    # out of every definition read and kept
+    expected: dict[str, list] = {}
+    for message, fields in field_definitions(dialect).items():
+        for definition in fields.values():
+            rule = from_attribute(definition, dialect)
+            if rule is None and definition.invalid is None:
+                rule = from_description(definition)
+            if rule is not None:
+                expected.setdefault(message, []).append(rule)
+    rules = dialect_sentinels(dialect)
+    assert {m: list(r) for m, r in rules.items()} == expected
+    assert len(rules) > 50 and "BATTERY_STATUS" in rules
+
+
+def fake_dialect(directory: Path, files: dict[str, str]) -> types.ModuleType:
+    """A dialect module whose XML (``main.xml`` and what it includes) is ``files``."""
+    for name, text in files.items():
+        (directory / name).write_text(text)
+    module = types.ModuleType("main")
+    module.__file__ = str(directory / "main.py")
+    return module
+
+
+def message_xml(name: str, fields: str, include: str = "") -> str:
+    return (f"<mavlink>{include}<enums><enum name='E'><entry value='1' name='E_ONE'>"
+            f"<description>one</description><param index='1'>p</param></entry></enum></enums>"
+            f"<messages><message id='1' name='{name}'>{fields}</message></messages></mavlink>")
+
+
+def test_a_file_that_cannot_be_read_gives_nothing_and_the_others_their_fields(
+        tmp_path, caplog) -> None:
+    dialect = fake_dialect(tmp_path, {
+        "main.xml": message_xml(
+            "A", "<field type='uint16_t' name='x' invalid='UINT16_MAX'>x</field>"
+                 "<field type='uint8_t' name='y'>y</field>",
+            include="<include>good.xml</include><include>broken.xml</include>"),
+        "good.xml": message_xml("B", "<field type='int8_t' name='z'>Use -1 if unknown</field>"),
+        # cut off after a whole message: no field of it may count
+        "broken.xml": message_xml("C", "<field type='uint8_t' name='w'>w</field>").replace(
+            "</messages></mavlink>", "</messages><mess"),
+    })
+    with caplog.at_level(logging.WARNING, "companion.telemetry.mavlink"):
+        names = list(iter_derived(dialect, lambda d: f"{d.message}.{d.name}"))
+    assert names == ["A.x", "A.y", "B.z"]
+    assert "cannot read the MAVLink definitions" in caplog.text and "broken.xml" in caplog.text
+    # what derive returns None for is dropped; the rest keeps the files' order
+    invalid = list(iter_derived(dialect, lambda d: d.invalid))
+    assert invalid == ["UINT16_MAX"]
+    assert [(m, r.field, r.value) for m, found in dialect_sentinels(dialect).items()
+            for r in found] == [("A", "x", 65535), ("B", "z", -1)]
 
 
 def test_battery_status_unknowns_are_empty_and_real_values_stay(packets, dialect) -> None:

@@ -14,9 +14,10 @@ import dataclasses
 import functools
 import logging
 import xml.etree.ElementTree as ET
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
+from typing import TypeVar
 
 log = logging.getLogger("companion.telemetry.mavlink")
 
@@ -51,6 +52,8 @@ class FieldDefinition:
 Definitions = dict[str, dict[str, FieldDefinition]]
 """Message name -> field name -> definition."""
 
+T = TypeVar("T")
+
 
 def xml_path(dialect: ModuleType) -> Path:
     """The XML file a generated dialect module was made from (next to it, same name)."""
@@ -63,7 +66,7 @@ def field_definitions(dialect: ModuleType) -> Definitions:
 
     Empty (with one warning) when the XML is not installed: the values are then written as
     they come, without the "unknown" rules that only the XML declares. Kept once read (the
-    descriptions of every field: a few MiB); the service reads :func:`iter_definitions` once
+    descriptions of every field: a few MiB); the service reads :func:`iter_derived` once
     instead and keeps only what it derives.
     """
     found: Definitions = {}
@@ -73,8 +76,22 @@ def field_definitions(dialect: ModuleType) -> Definitions:
 
 
 def iter_definitions(dialect: ModuleType) -> Iterator[FieldDefinition]:
-    """The fields of every message of ``dialect``'s XML, includes followed, read as a stream
-    (each message's elements dropped once read, so a whole tree is never in memory)."""
+    """The fields of every message of ``dialect``'s XML, includes followed (see
+    :func:`iter_derived`)."""
+    return iter_derived(dialect, lambda definition: definition)
+
+
+def iter_derived(dialect: ModuleType, derive: Callable[[FieldDefinition], T | None]
+                 ) -> Iterator[T]:
+    """What ``derive`` makes of each field of every message of ``dialect``'s XML, includes
+    followed (its None results dropped), read as a stream: each message's and enum entry's
+    elements are dropped once read, so a whole tree is never in memory.
+
+    A file is all or nothing: one that cannot be read to its end gives nothing (and a warning).
+    So what is derived of a file is held until the file is read, and only that: the service
+    derives a few hundred "unknown" rules while reading, instead of holding the definitions
+    and descriptions of a few thousand fields per file (which made the peak of reading them).
+    """
     start = xml_path(dialect)
     if not start.is_file():
         log.warning("the MAVLink definitions %s are not installed with pymavlink: values that "
@@ -89,21 +106,17 @@ def iter_definitions(dialect: ModuleType) -> Iterator[FieldDefinition]:
         if len(seen) > MAX_INCLUDES:
             raise ValueError(f"{start}: more than {MAX_INCLUDES} included files (an include loop?)")
         try:
-            fields = list(_read_file(path, pending))
+            derived = [item for item in map(derive, _read_file(path, pending))
+                       if item is not None]
         except (OSError, ET.ParseError) as exc:
             log.warning("cannot read the MAVLink definitions %s: %s", path, exc)
             continue
-        yield from fields
+        yield from derived
 
 
 def _read_file(path: Path, includes: list[Path]) -> Iterator[FieldDefinition]:
     """The fields of one XML file; its ``<include>`` files are appended to ``includes``."""
-    depth = 0
-    for event, element in ET.iterparse(path, events=("start", "end")):
-        if event == "start":
-            depth += 1
-            continue
-        depth -= 1
+    for _, element in ET.iterparse(path):  # each element once complete
         if element.tag == "include":
             includes.append(path.parent / (element.text or "").strip())
         elif element.tag == "message":
@@ -115,5 +128,7 @@ def _read_file(path: Path, includes: list[Path]) -> Iterator[FieldDefinition]:
                     description=" ".join("".join(field.itertext()).split()),
                 )
             element.clear()
-        elif element.tag in ("enum", "entry", "param") and depth <= 2:
-            element.clear()  # enums are not needed here: dropped as soon as read
+        elif element.tag in ("enum", "entry"):
+            # enums are not needed here: each entry dropped as soon as read (MAV_CMD alone
+            # holds hundreds, each with its parameters' descriptions)
+            element.clear()

@@ -37,7 +37,7 @@ from collections.abc import Iterable
 from types import ModuleType
 from typing import Literal
 
-from companion_core.telemetry.mavlink.definitions import FieldDefinition, iter_definitions
+from companion_core.telemetry.mavlink.definitions import FieldDefinition, iter_derived
 
 Scope = Literal["value", "each", "all", "first"]
 """``value``: a scalar equals it; ``each``: an array element equals it (that element only);
@@ -215,13 +215,16 @@ def message_sentinels(dialect: ModuleType, message: str) -> tuple[Sentinel, ...]
 def dialect_sentinels(dialect: ModuleType) -> dict[str, tuple[Sentinel, ...]]:
     """Message -> the "unknown" rules of its fields, for every message of ``dialect``: one
     streaming pass over its XML that keeps the rules only (not the definitions)."""
-    rules: dict[str, list[Sentinel]] = {}
-    for definition in iter_definitions(dialect):
+
+    def rule_of(definition: FieldDefinition) -> tuple[str, Sentinel] | None:
         rule = from_attribute(definition, dialect)
         if rule is None and definition.invalid is None:
             rule = from_description(definition)
-        if rule is not None:
-            rules.setdefault(definition.message, []).append(rule)
+        return None if rule is None else (definition.message, rule)
+
+    rules: dict[str, list[Sentinel]] = {}
+    for message, rule in iter_derived(dialect, rule_of):
+        rules.setdefault(message, []).append(rule)
     return {message: tuple(found) for message, found in rules.items()}
 
 
