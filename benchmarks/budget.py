@@ -7,7 +7,8 @@ armed) is its own process, so its cost is not counted. Measured over a window af
 from /proc: CPU (every thread's time on a CPU, ``/proc/<pid>/task/*/schedstat``, in
 nanoseconds; utime + stime in 10 ms ticks is kept beside it as ``cores_ticks``), wake-ups
 (voluntary context switches of every thread, ``/proc/<pid>/task/*/status``) and peak RSS
-(``VmHWM``). The service's status file is on tmpfs, as ``/run`` is on a Raspberry Pi.
+(``VmHWM``). The service's status file is on tmpfs, as ``/run`` is on a Raspberry Pi;
+Companion's modules are byte-compiled first, as an installed service's are.
 
 * ``service``: six emulated sensors + the rover at 115200 baud, rows at 5 Hz;
 * ``service_mavlink_only``: the same on an emulated bus with no chip on it;
@@ -228,6 +229,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         if unknown:
             raise SystemExit(f"--scenarios: unknown {unknown}; choose from {', '.join(SCENARIOS)}")
     runs: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
+    common.compile_sources()  # every process starts as an installed one: bytecode compiled
     with common.temporary_directory("companion-bench-budget-tlog-") as scratch:
         tlog = record_rover_tlog(scratch / "rover.tlog", warmup + window + 60.0)
         for _ in range(repeat):  # interleaved, so a drift of the machine hits every scenario

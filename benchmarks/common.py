@@ -271,6 +271,19 @@ def _json_default(value: Any) -> Any:
 # --- processes ----------------------------------------------------------------------------------
 
 
+def compile_sources() -> None:
+    """Byte-compile Companion's own modules (the core, the plugins, these benchmarks) as pip
+    does when it installs them, so that every measured process starts as an installed service
+    does: from a checkout run with ``PYTHONDONTWRITEBYTECODE`` set, each start would compile
+    every module it imports, and the peak RSS of `companion log` would count the compiler's
+    memory (1.4 MiB here) and its start-up the compiler's time."""
+    import compileall
+
+    for directory in (ROOT / "companion_core", ROOT / "plugins", ROOT / "benchmarks"):
+        if not compileall.compile_dir(directory, quiet=1):
+            raise RuntimeError(f"{directory}: a module does not compile")
+
+
 def child_env(**extra: str) -> dict[str, str]:
     """The environment for benchmark children: unbuffered output, the repository importable."""
     env = dict(os.environ)

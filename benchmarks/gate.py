@@ -10,7 +10,8 @@ Load-independent figures only, never a wall-clock window:
   every thread (``/proc/<pid>/task/*/status``) per second, whole process and per thread. A wake-up
   is a thread blocking and being woken; a busy machine preempts threads (involuntary switches,
   not counted) but does not make them sleep more often;
-* **peak RSS** (``VmHWM``) of the same process;
+* **peak RSS** (``VmHWM``) of the same process (Companion's modules byte-compiled first, as
+  an installed service's are: :func:`common.compile_sources`);
 * **CPU per message** from a fixed synthetic tlog, as ratios to pymavlink's raw
   ``parse_buffer`` of the same bytes in the same run (thread CPU time, repetitions
   interleaved, median of the paired ratios): the live receive path (``MavlinkSource.feed``:
@@ -244,6 +245,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     repeat = args.repeat or (3 if args.quick else 5)
     warmup, window = (1.0, 3.0) if args.quick else (3.0, 10.0)
     started = time.monotonic()
+    common.compile_sources()  # the service starts as an installed one: bytecode compiled
     service = service_figures(warmup, window, args.patch)
     with tempfile.TemporaryDirectory(prefix="companion-gate-ingest-") as name:
         scratch = Path(name)

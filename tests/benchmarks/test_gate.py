@@ -8,6 +8,7 @@ and its ingest measurement is shown to catch a doubled cost.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from benchmarks import gate
+from benchmarks import common, gate
 from companion_core.telemetry.mavlink import MavlinkSource
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -87,3 +88,25 @@ def test_a_doubled_ingest_cost_is_past_the_limit(tmp_path: Path,
     [honest_verdict] = gate.verdicts({"ingest_cpu_ratio": honest["ingest_cpu_ratio"]})
     [doubled_verdict] = gate.verdicts({"ingest_cpu_ratio": doubled["ingest_cpu_ratio"]})
     assert honest_verdict["passed"] and not doubled_verdict["passed"]
+
+
+def test_the_measured_service_starts_from_compiled_bytecode() -> None:
+    # as an installed service does: nothing of Companion is compiled at start, even with
+    # PYTHONDONTWRITEBYTECODE set (the compiler's memory would count in the peak RSS)
+    common.compile_sources()
+    code = (
+        "import sys\n"
+        "compiled = []\n"
+        "sys.addaudithook(lambda event, args: event == 'compile' and compiled.append(args[1]))\n"
+        "import benchmarks.service, companion_core.cli.log, companion_core.runner.build\n"
+        "from companion_core.registry import load_registry\n"
+        "registry = load_registry()\n"
+        f"print('COMPILED', [str(f) for f in compiled if str(f).startswith({str(ROOT)!r})])\n"
+        "print('PLUGINS', len(registry.plugins))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120, env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"})
+    assert done.returncode == 0, done.stderr
+    lines = dict(line.split(" ", 1) for line in done.stdout.splitlines() if " " in line)
+    assert lines["COMPILED"] == "[]"
+    assert int(lines["PLUGINS"]) >= 7  # the core and the six sensor plugins were imported
