@@ -160,6 +160,7 @@ def python_floor() -> float:
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = common.arguments("Start-up to the first row", argv)
+    common.compile_sources()  # every process starts as an installed one: bytecode compiled
     repeat = args.repeat or (1 if args.quick else 5)
     names = QUICK if args.quick else tuple(SCENARIOS)
     runs: dict[str, list[float]] = {n: [] for n in names}
