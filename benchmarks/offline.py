@@ -7,9 +7,12 @@ plugin's sensors and the rover profile's MAVLink messages, about 5 % of the cell
 written by the real ``CsvSink`` with its sidecar.
 
 * **show**: :func:`companion_core.logs.stats.summarize` (per column count, missing share, min,
-  max, mean, distinct texts, and the gaps, stale spans and sensor faults) against
+  max, mean, distinct texts, and the gaps, stale spans and sensor faults; through pyarrow's
+  CSV reader, as it runs whenever the ``parquet`` extra is installed) against
   ``pandas.read_csv`` plus ``count``, ``isna().mean()``, ``min``, ``max``, ``mean`` of every
-  column (the same per-column summary, without the gaps);
+  column (the same per-column summary, without the gaps); and the same summary by the Python
+  pass (``show_python``: without the extra, or for a log that does not read cleanly), for
+  scale;
 * **export**: :func:`companion_core.logs.export.export_log` to Parquet (through pyarrow's CSV
   reader, as it runs whenever the ``parquet`` extra is installed) against ``pandas.read_csv``
   plus ``DataFrame.to_parquet`` (pyarrow); and the same export through the Python reader
@@ -18,7 +21,7 @@ written by the real ``CsvSink`` with its sidecar.
 CPU seconds of this process (``time.process_time``, all threads: pyarrow's CSV reader and
 pandas may use several), repetitions interleaved, median of the paired ratios.
 
-    .venv/bin/python benchmarks/offline.py          # about a minute
+    .venv/bin/python benchmarks/offline.py          # about two minutes
     .venv/bin/python benchmarks/offline.py --quick
 """
 
@@ -86,10 +89,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         out = scratch / "out"
         out.mkdir()
 
-        def show() -> None:
-            summary = summarize(describe(logfile))
+        def show(arrow: bool = True) -> None:
+            summary = summarize(describe(logfile), arrow=arrow)
             if summary.rows != rows:
                 raise RuntimeError(f"summarize saw {summary.rows} rows, not {rows}")
+
+        def show_python() -> None:
+            show(arrow=False)
 
         def pandas_show() -> None:
             frame = pd.read_csv(path, sep=";")
@@ -107,7 +113,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             fast = export_module._parquet_arrow_csv
 
             def not_clean(*args: Any) -> Any:
-                raise export_module._NotClean
+                raise export_module.NotClean
 
             export_module._parquet_arrow_csv = not_clean
             try:
@@ -118,10 +124,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         def pandas_export() -> None:
             pd.read_csv(path, sep=";").to_parquet(out / "pandas.parquet")
 
-        runs: dict[str, list[float]] = {"show": [], "pandas_show": [], "export": [],
-                                        "pandas_export": [], "export_python": []}
+        runs: dict[str, list[float]] = {"show": [], "pandas_show": [], "show_python": [],
+                                        "export": [], "pandas_export": [], "export_python": []}
         for _ in range(repeat):
             for name, function in (("show", show), ("pandas_show", pandas_show),
+                                   ("show_python", show_python),
                                    ("export", export), ("pandas_export", pandas_export),
                                    ("export_python", export_python)):
                 runs[name].append(_cpu(function))
@@ -129,6 +136,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ratios = {
         "show": common.median([a / b for a, b in zip(runs["show"], runs["pandas_show"],
                                                      strict=True)]),
+        "show_python": common.median([a / b for a, b in zip(
+            runs["show_python"], runs["pandas_show"], strict=True)]),
         "export": common.median([a / b for a, b in zip(runs["export"], runs["pandas_export"],
                                                        strict=True)]),
         "export_python": common.median([a / b for a, b in zip(
@@ -140,6 +149,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         ["task", "Companion", "pandas", "ratio (paired)", "target"],
         [["logs show", f"{medians['show']:.3f}", f"{medians['pandas_show']:.3f}",
           common.fmt(ratios["show"]), f"<= {TARGET_RATIO:g}"],
+         ["the same by the Python pass (no pyarrow)", f"{medians['show_python']:.3f}",
+          f"{medians['pandas_show']:.3f}", common.fmt(ratios["show_python"]), "-"],
          ["logs export --format parquet", f"{medians['export']:.3f}",
           f"{medians['pandas_export']:.3f}", common.fmt(ratios["export"]),
           f"<= {TARGET_RATIO:g}"],

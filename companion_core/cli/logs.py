@@ -14,7 +14,9 @@ Exit status: 0 done; 1 a log or output could not be read or written, or an optio
 dependency is missing (``pip install 'companion-core[plot]'`` / ``[parquet]``); 2 usage error
 (no such log, a pattern that matches nothing, an output that exists, a bad configuration).
 
-matplotlib and pyarrow are imported only by the command that needs them.
+matplotlib and pyarrow are imported only by the command that needs them: plot, export, and
+show for a log worth reading with pyarrow when the parquet extra is installed (see
+:data:`companion_core.logs.stats.ARROW_MIN_BYTES`).
 """
 
 from __future__ import annotations
@@ -246,6 +248,8 @@ def list_command(
 
 
 def _show_text(summary: Any) -> list[str]:
+    from companion_core.logs.stats import first_per_owner
+
     info: LogInfo = summary.info
     lines = [f"{info.name} ({info.status})"]
     facts = [
@@ -292,13 +296,9 @@ def _show_text(summary: Any) -> list[str]:
             lines.append(f"  {title}: none")
             continue
         lines.append(f"  {title}: {len(items)}")
-        shown: dict[str, int] = {}
-        for item in items:
-            who = owner(item)
-            shown[who] = shown.get(who, 0) + 1
-            if shown[who] <= SHOWN_PER_OWNER:
-                lines.append(f"    {item.text()}")
-        for who, count in shown.items():
+        shown, counts = first_per_owner(items, owner, SHOWN_PER_OWNER)
+        lines += [f"    {item.text()}" for item in shown]
+        for who, count in counts.items():
             if count > SHOWN_PER_OWNER:
                 lines.append(f"    ... and {count - SHOWN_PER_OWNER} more for {who} "
                              "(--json lists more)")

@@ -6,7 +6,9 @@
 
 Only the standard library is used here; :mod:`companion_core.logs.plot` needs matplotlib
 (``pip install 'companion-core[plot]'``) and :mod:`companion_core.logs.export` needs pyarrow
-for Parquet (``pip install 'companion-core[parquet]'``), imported only when called.
+for Parquet (``pip install 'companion-core[parquet]'``), imported only when called. With that
+extra installed, ``summarize`` reads a long log through pyarrow
+(:mod:`companion_core.logs.arrow_stats`: the same summary, faster).
 """
 
 from companion_core.logs.catalog import describe, find_log, list_directory, open_log

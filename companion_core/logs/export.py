@@ -28,8 +28,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
 
+from companion_core.logs.arrow_csv import NotClean, arrow_type, clean_batches
 from companion_core.logs.model import (
-    TIME,
     UTC,
     ColumnInfo,
     LogError,
@@ -150,14 +150,6 @@ def _csv_comma(info: LogInfo, path: Path) -> ExportResult:
 # --- Parquet --------------------------------------------------------------------------------------
 
 
-def arrow_type(pa: Any, column: ColumnInfo) -> Any:
-    """The Arrow type of a column: float64, int64, bool, string; ``utc`` a UTC timestamp."""
-    if column.name == UTC:
-        return pa.timestamp("ms", tz="UTC")
-    return {"float": pa.float64(), "int": pa.int64(), "bool": pa.bool_()}.get(
-        column.type, pa.string())
-
-
 def field_metadata(column: ColumnInfo) -> dict[str, str]:
     """A field's metadata: the unit first, then what else the sidecar says of the column."""
     return {"unit": column.unit, "type": column.type, "group": column.group or "",
@@ -238,64 +230,26 @@ def _parquet(info: LogInfo, path: Path) -> ExportResult:
     schema = parquet_schema(pa, info)
     try:
         return _parquet_arrow_csv(pa, info, schema, path)
-    except _NotClean:
-        pass
-    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, UnicodeDecodeError):
-        pass  # a cell, a row or a byte the Python reader handles cell by cell (see below)
+    except NotClean:
+        pass  # a row, a cell or a byte the Python reader handles one at a time (see below)
     return _parquet_python(pa, info, schema, path)
-
-
-class _NotClean(Exception):
-    """The log is not one pyarrow's CSV reader can convert exactly as the Python reader."""
-
-
-def _arrow_csv_options(pa: Any, info: LogInfo, schema: Any) -> tuple[Any, Any, Any]:
-    """pyarrow.csv options that read the cells exactly as :mod:`companion_core.logs.reader`
-    and :func:`_values` do, or raise ArrowInvalid where they would not (then the Python path
-    reads the file): ``;`` (the log's delimiter) and RFC 4180 quotes, line breaks inside
-    quoted cells, an empty cell as null and nothing else (not ``NA`` or ``null``), booleans
-    only as ``true``/``false``, no empty line skipped, the ``utc`` column read as text."""
-    import pyarrow.csv as pcsv
-
-    names = [c.name for c in info.columns]
-    types = {c.name: pa.string() if c.name == UTC else field.type
-             for c, field in zip(info.columns, schema, strict=True)}
-    read = pcsv.ReadOptions(column_names=names, skip_rows=1, use_threads=True)
-    parse = pcsv.ParseOptions(delimiter=info.delimiter, quote_char='"', double_quote=True,
-                              escape_char=False, newlines_in_values=True,
-                              ignore_empty_lines=False)
-    convert = pcsv.ConvertOptions(column_types=types, null_values=[""],
-                                  true_values=["true"], false_values=["false"],
-                                  strings_can_be_null=True, quoted_strings_can_be_null=True,
-                                  check_utf8=True, include_columns=names)
-    return read, parse, convert
 
 
 def _parquet_arrow_csv(pa: Any, info: LogInfo, schema: Any, path: Path) -> ExportResult:
     """The export through pyarrow's CSV reader (C++, several threads): the same file as
-    :func:`_parquet_python` gives, for a log that reads cleanly (every row whole and of the
-    header's width, every cell of its column's type, a complete last line). Anything else
-    raises, and the Python path, which skips and reports what it cannot read, takes over."""
-    import pyarrow.csv as pcsv
+    :func:`_parquet_python` gives, for a log that reads cleanly (see
+    :mod:`companion_core.logs.arrow_csv`). Anything else raises NotClean, and the Python
+    path, which skips and reports what it cannot read, takes over."""
     import pyarrow.parquet as pq
 
     names = [c.name for c in info.columns]
-    if (len(set(names)) != len(names) or TIME not in names
-            or not _ends_with_newline(info.path)):
-        raise _NotClean
-    time_index = names.index(TIME)
     utc_index = names.index(UTC) if UTC in names else None
     invalid = _Invalid()
     rows = 0
     pending: list[Any] = []
     pending_rows = 0
-    with pcsv.open_csv(info.path, *_arrow_csv_options(pa, info, schema)) as reader, \
-            pq.ParquetWriter(path, schema) as writer:
-        for batch in reader:
-            if batch.column(time_index).null_count:
-                # every row the logger writes has its time: this is an empty line (which
-                # pyarrow reads as a row of nulls) or a foreign row, for the Python reader
-                raise _NotClean
+    with pq.ParquetWriter(path, schema) as writer:
+        for batch in clean_batches(pa, info):
             arrays = list(batch.columns)
             if utc_index is not None:
                 cells = tuple(cell or "" for cell in arrays[utc_index].to_pylist())
@@ -315,14 +269,6 @@ def _parquet_arrow_csv(pa: Any, info: LogInfo, schema: Any, path: Path) -> Expor
             rows += pending_rows
     return ExportResult(path, "parquet", rows, len(info.columns), invalid.count, invalid.first,
                         ReadProblems())
-
-
-def _ends_with_newline(path: Path) -> bool:
-    with path.open("rb") as handle:
-        if handle.seek(0, os.SEEK_END) == 0:
-            return False
-        handle.seek(-1, os.SEEK_END)
-        return handle.read(1) == b"\n"
 
 
 def _parquet_python(pa: Any, info: LogInfo, schema: Any, path: Path) -> ExportResult:

@@ -25,6 +25,7 @@ import dataclasses
 import itertools
 import math
 from array import array
+from collections.abc import Sequence
 from typing import Any, Literal
 
 RowRange = tuple[int, int]
@@ -142,11 +143,16 @@ class Span:
                 f"{self.rows} row{'s' if self.rows != 1 else ''})")
 
 
-def spans(ranges: list[RowRange], times: array[float]) -> list[Span]:
+def spans(ranges: list[RowRange], times: Sequence[float]) -> list[Span]:
     """Row ranges as spans of time, given every row's ``time (s)``."""
+    return [span_of(first, last, times) for first, last in ranges]
+
+
+def span_of(first: int, last: int, times: Sequence[float]) -> Span:
+    """Rows ``first`` to ``last`` as a span of time, given every row's ``time (s)``."""
     final = len(times) - 1
-    return [Span(first, last, times[first], times[last + 1] if last < final else times[last],
-                 first == 0, last == final) for first, last in ranges]
+    return Span(first, last, times[first], times[last + 1] if last < final else times[last],
+                first == 0, last == final)
 
 
 def fault_kind(span: Span, stale_after_s: float | None = None) -> FaultKind:
@@ -222,7 +228,7 @@ class RowGap:
                 f"{self.before_s:.1f} s ({self.gap_s:.2f} s apart)")
 
 
-def row_period(rate_hz: float | None, times: array[float]) -> float | None:
+def row_period(rate_hz: float | None, times: Sequence[float]) -> float | None:
     """Seconds between rows: from the sidecar's rate, else the median spacing of the first
     thousand rows."""
     if rate_hz:

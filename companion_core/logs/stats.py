@@ -2,17 +2,25 @@
 
 Memory stays small whatever the log's length: running sums per column, the runs of empty
 rows, and one float per row for ``time (s)`` (to turn row ranges into seconds).
+
+With pyarrow and numpy installed (the ``parquet`` extra), a log that reads cleanly is
+summarized by :mod:`companion_core.logs.arrow_stats` instead, to the same result, ten times
+faster once pyarrow is imported; every other log, and every log without the extra, by the
+Python pass here.
 """
 
 from __future__ import annotations
 
 import collections
 import dataclasses
+import importlib
 import itertools
 import math
 import operator
+import sys
 from array import array
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 from companion_core.logs.gaps import (
     RowGap,
@@ -40,6 +48,12 @@ MAX_DISTINCT = 1000
 """Distinct values counted per text column before counting stops (``distinct`` is then a
 lower bound)."""
 
+ARROW_MIN_BYTES = 3_000_000
+"""A log of this size or more is read through pyarrow when it is installed: importing pyarrow
+costs about what the Python pass needs for a log this size (a quarter of a second of CPU on
+the benchmark machine, see docs/performance.md). Once pyarrow is imported (the web page, an
+export in the same process), every log is."""
+
 LISTED_PER_OWNER = 20
 """At most this many spans are listed per sensor, group or column in the JSON; the rest are
 counted in ``omitted``."""
@@ -52,7 +66,8 @@ class ColumnSummary:
     ``count`` cells with a value, ``missing`` empty cells, ``invalid`` cells that are not of
     the column's type (left out of the statistics). ``minimum``/``maximum``/``mean`` are in the
     column's unit (None for text, or without any value); for a bool column the mean is the
-    share of ``true``. ``gaps`` are the column's runs of empty cells, whatever their cause.
+    share of ``true``. ``gaps`` are the column's runs of empty cells, whatever their cause,
+    ``longest_gap_s`` the longest one's duration.
     """
 
     column: ColumnInfo
@@ -64,7 +79,8 @@ class ColumnSummary:
     maximum: Any = None
     total: float | int = 0
     distinct: int | None = None
-    gaps: list[Span] = dataclasses.field(default_factory=list)
+    gaps: Sequence[Span] = dataclasses.field(default_factory=list)
+    longest_gap_s: float | None = None
 
     @property
     def mean(self) -> float | None:
@@ -76,10 +92,6 @@ class ColumnSummary:
     def missing_share(self) -> float:
         cells = self.count + self.missing + self.invalid
         return self.missing / cells if cells else 0.0
-
-    @property
-    def longest_gap_s(self) -> float | None:
-        return max((g.duration_s for g in self.gaps), default=None)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -107,7 +119,7 @@ class Summary:
     columns: list[ColumnSummary]
     link_lost: list[Span]
     sensor_faults: list[SensorFault]
-    stale: list[StaleSpan]
+    stale: Sequence[StaleSpan]
     missing_rows: list[RowGap]
     problems: ReadProblems
     start_up: list[SensorFault] = dataclasses.field(default_factory=list)
@@ -152,19 +164,35 @@ class Summary:
         return found
 
 
-def _capped(items: list[Any], owner: Any, omitted: dict[str, int], key: str
-            ) -> list[dict[str, Any]]:
+T = TypeVar("T")
+
+
+def first_per_owner(items: Sequence[T], owner: Callable[[T], str], limit: int
+                    ) -> tuple[list[T], dict[str, int]]:
+    """The first ``limit`` items of each owner, in order, and how many items each owner has,
+    owners in the order they first appear. ``owner`` depends on an item's group and column
+    only. A sequence of arrow_stats, which holds its spans as arrays, answers itself
+    (``per_owner``) without building an object per span."""
+    fast = getattr(items, "per_owner", None)
+    if fast is not None:
+        return fast(owner, limit)  # type: ignore[no-any-return]
     listed = []
-    per_owner: collections.Counter[str] = collections.Counter()
+    counts: dict[str, int] = {}
     for item in items:
         who = owner(item)
-        per_owner[who] += 1
-        if per_owner[who] <= LISTED_PER_OWNER:
-            listed.append(item.to_json())
-    extra = sum(max(n - LISTED_PER_OWNER, 0) for n in per_owner.values())
+        counts[who] = counts.get(who, 0) + 1
+        if counts[who] <= limit:
+            listed.append(item)
+    return listed, counts
+
+
+def _capped(items: Sequence[Any], owner: Any, omitted: dict[str, int], key: str
+            ) -> list[dict[str, Any]]:
+    listed, counts = first_per_owner(items, owner, LISTED_PER_OWNER)
+    extra = sum(max(n - LISTED_PER_OWNER, 0) for n in counts.values())
     if extra:
         omitted[key] = extra
-    return listed
+    return [item.to_json() for item in listed]
 
 
 @dataclasses.dataclass
@@ -180,18 +208,24 @@ _NONE: list[int] = []
 _ALL: list[int] = [-1]
 
 
-def summarize(info: LogInfo) -> Summary:
-    """Read the whole log once and summarize it. Raises LogError if it cannot be read."""
+def summarize(info: LogInfo, *, arrow: bool = True) -> Summary:
+    """Read the whole log once and summarize it. Raises LogError if it cannot be read.
+
+    ``arrow``: through pyarrow's CSV reader when pyarrow and numpy are installed, the log
+    reads cleanly and is worth pyarrow's import (:data:`ARROW_MIN_BYTES`): the same summary,
+    faster. False always takes the Python pass.
+    """
     info = infer_types(info)
+    if arrow:
+        summary = _through_arrow(info)
+        if summary is not None:
+            return summary
     reader = LogReader(info)
     columns = info.columns
     accs = [_Acc(ColumnSummary(c)) for c in columns]
     time_index = next(i for i, c in enumerate(columns) if c.name == TIME)
     state_index = next((i for i, c in enumerate(columns) if c.name == STATE), None)
-    groups: dict[str, list[int]] = {}
-    for k, column in enumerate(columns):
-        if column.group is not None:
-            groups.setdefault(column.group, []).append(k)
+    groups = column_groups(columns)
     group_runs = {g: Runs() for g in groups}
     link_runs = Runs()
     states: collections.Counter[str] = collections.Counter()
@@ -226,19 +260,55 @@ def summarize(info: LogInfo) -> Summary:
 
     for acc in accs:
         acc.summary.gaps = spans(acc.runs.finish(), times)
+        acc.summary.longest_gap_s = max((g.duration_s for g in acc.summary.gaps), default=None)
     link_ranges = link_runs.finish()
     period = row_period(info.rate_hz, times)
     faults, stale = _classify(info, groups, group_runs, accs, link_ranges, times)
-    finite = [t for t in (times[0], times[-1]) if math.isfinite(t)] if rows else []
-    duration = round(finite[-1] - finite[0], 3) if len(finite) == 2 else None
     return Summary(
-        info=info, rows=rows, duration_s=duration, period_s=period,
+        info=info, rows=rows, duration_s=log_duration(times), period_s=period,
         states=sorted(states.items(), key=lambda item: -item[1]),
         columns=[a.summary for a in accs], link_lost=spans(link_ranges, times),
         sensor_faults=[f for f in faults if f.kind != "start_up"], stale=stale,
         missing_rows=row_gaps(times, period), problems=reader.problems,
         start_up=[f for f in faults if f.kind == "start_up"],
     )
+
+
+def _through_arrow(info: LogInfo) -> Summary | None:
+    """The summary through pyarrow, or None: pyarrow or numpy missing, or a log that does not
+    read cleanly (the Python pass reads it, and reports what it skips), or a small log while
+    pyarrow is not imported yet."""
+    if info.size < ARROW_MIN_BYTES and sys.modules.get("pyarrow") is None:
+        return None
+    try:
+        # the parquet extra; then numpy, an optional dependency of pyarrow (never imported
+        # without pyarrow)
+        for module in ("pyarrow.csv", "pyarrow.compute", "numpy"):
+            importlib.import_module(module)
+    except ImportError:
+        return None
+    from companion_core.logs.arrow_csv import NotClean
+    from companion_core.logs.arrow_stats import summarize_clean
+
+    try:
+        return summarize_clean(info)
+    except NotClean:
+        return None
+
+
+def column_groups(columns: Sequence[ColumnInfo]) -> dict[str, list[int]]:
+    """Each sensor or message group, in column order, with the indexes of its columns."""
+    groups: dict[str, list[int]] = {}
+    for k, column in enumerate(columns):
+        if column.group is not None:
+            groups.setdefault(column.group, []).append(k)
+    return groups
+
+
+def log_duration(times: Sequence[float]) -> float | None:
+    """Seconds from the first row to the last, None without two finite times."""
+    finite = [t for t in (times[0], times[-1]) if math.isfinite(t)] if len(times) else []
+    return round(finite[-1] - finite[0], 3) if len(finite) == 2 else None
 
 
 def _update(acc: _Acc, cells: tuple[str, ...], blank: int, base: int) -> None:

@@ -147,20 +147,62 @@ def test_show_an_unknown_log_exits_2(flight_dir: Path) -> None:
     assert "no log with index 7" in result.output and "indexes 1 to 2" in result.output
 
 
-def test_list_and_show_never_import_matplotlib_or_pyarrow(flight_dir: Path) -> None:
+HEAVY = ("matplotlib", "pyarrow", "numpy", "pandas")
+
+
+def run_child(directory: Path, command: str, *, pyarrow: bool, min_bytes: int | None = None
+              ) -> tuple[str, list[str], bool]:
+    """`companion logs <command> 1 --json` in a fresh interpreter: its output, the heavy
+    modules it imported, and whether the summary went through pyarrow. ``pyarrow=False``
+    makes pyarrow unimportable (an installation without the parquet extra); ``min_bytes``
+    replaces stats.ARROW_MIN_BYTES."""
+    args = ["logs", command, "--dir", str(directory), "--json"] + (["1"] if command == "show"
+                                                                    else [])
     code = (
         "import sys\n"
-        "from companion_core.cli import app\n"
-        f"for args in (['logs', 'list', '--dir', {str(flight_dir)!r}],\n"
-        f"             ['logs', 'show', '1', '--dir', {str(flight_dir)!r}]):\n"
-        "    try:\n"
-        "        app(args)\n"
-        "    except SystemExit as exc:\n"
-        "        assert not exc.code, exc.code\n"
-        "heavy = ('matplotlib', 'pyarrow', 'numpy')\n"
-        "print('HEAVY', [m for m in heavy if m in sys.modules])\n"
+        + ("" if pyarrow else "sys.modules['pyarrow'] = None  # ImportError on import\n")
+        + "from companion_core.cli import app\n"
+        "from companion_core.logs import stats\n"
+        + ("" if min_bytes is None else f"stats.ARROW_MIN_BYTES = {min_bytes}\n")
+        + "through = []\n"
+        "fallback = stats._through_arrow\n"
+        "stats._through_arrow = lambda info: through.append(fallback(info)) or through[-1]\n"
+        "try:\n"
+        f"    app({args!r})\n"
+        "except SystemExit as exc:\n"
+        "    assert not exc.code, exc.code\n"
+        f"print('HEAVY', [m for m in {HEAVY!r} if sys.modules.get(m) is not None])\n"
+        "print('ARROW', any(s is not None for s in through))\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.splitlines()[-1] == "HEAVY []"
+    *output, heavy, arrow = done.stdout.splitlines()
+    assert heavy.startswith("HEAVY ") and arrow.startswith("ARROW ")
+    return "\n".join(output), eval(heavy.removeprefix("HEAVY ")), arrow == "ARROW True"
+
+
+def test_list_and_show_never_import_matplotlib_or_pyarrow_without_the_extra(
+    flight_dir: Path
+) -> None:
+    """Without pyarrow (the parquet extra) nothing heavy is imported, whatever the log's size
+    (ARROW_MIN_BYTES 0: every log would be worth reading with pyarrow)."""
+    for command in ("list", "show"):
+        output, heavy, arrow = run_child(flight_dir, command, pyarrow=False, min_bytes=0)
+        assert heavy == [] and not arrow and json.loads(output)["schema"] == 1
+
+
+def test_show_imports_pyarrow_only_for_a_log_worth_it_and_never_matplotlib(
+    flight_dir: Path
+) -> None:
+    plain, heavy, arrow = run_child(flight_dir, "show", pyarrow=False)
+    assert heavy == [] and not arrow
+    # the flight is smaller than ARROW_MIN_BYTES: pyarrow's import would cost more than it
+    # saves, and `logs list` never summarizes
+    for command in ("list", "show"):
+        _, heavy, arrow = run_child(flight_dir, command, pyarrow=True)
+        assert heavy == [] and not arrow
+    # a log worth it: read through pyarrow (and numpy), the same document
+    output, heavy, arrow = run_child(flight_dir, "show", pyarrow=True, min_bytes=0)
+    assert arrow and heavy == ["pyarrow", "numpy"]
+    assert json.loads(output) == json.loads(plain)

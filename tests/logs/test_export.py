@@ -198,7 +198,7 @@ def _both_ways(info: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
                        ("python", tmp_path / "python.parquet")):
         if name == "python":
             def not_clean(*args: Any) -> Any:
-                raise export_module._NotClean
+                raise export_module.NotClean
             monkeypatch.setattr(export_module, "_parquet_arrow_csv", not_clean)
         result = export_log(info, "parquet", path, overwrite=True)
         monkeypatch.setattr(export_module, "_parquet_arrow_csv", fast)
@@ -252,6 +252,9 @@ def test_a_log_that_does_not_read_cleanly_is_exported_by_the_python_reader(
         "a bad utc": (text.replace("10:30:00.100Z", "10:30:00.100"), True),
         "a 1 in a bool column": (text.replace(";true;", ";1;"), True),
         "bad bytes": (text.replace("hello", "h\udcffllo"), False),
+        # a cell for pyarrow, a malformed row for the csv module
+        "a cell longer than the csv module takes": (text.replace("hello", "y" * 140_000),
+                                                     True),
     }
     for what, (changed, reported) in cases.items():
         odd_log.write_bytes(changed.encode("utf-8", "surrogateescape"))
