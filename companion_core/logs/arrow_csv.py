@@ -111,8 +111,11 @@ def _check_batch(pc: Any, batch: Any, time_index: int, texts: list[int], limit: 
     for index in texts:
         cells = batch.column(index)
         # every byte of a valid UTF-8 string is at most one character: this never lets a
-        # cell over the limit through (it may refuse one of multi-byte characters below it)
-        if len(cells) - cells.null_count and pc.max(pc.binary_length(cells)).as_py() > limit:
+        # cell over the limit through (it may refuse one of multi-byte characters below it);
+        # the bytes of all the batch's cells tell most of the time
+        text_bytes = cells.buffers()[2]
+        if (text_bytes is not None and text_bytes.size > limit
+                and pc.max(pc.binary_length(cells)).as_py() > limit):
             raise NotClean
 
 

@@ -54,7 +54,7 @@ from companion_core.logs.stats import (
 UNIT_CHUNKS = 16
 """Chunks read into one table before its columns are summarized: large enough that the cost
 of each call into numpy or pyarrow is spread over many rows, small enough for a Pi's memory
-(16,384 rows of 150 columns, about 20 MB)."""
+(16,384 rows of 150 columns, about 20 MB; the last table up to a quarter more)."""
 
 INT64_SAFE = 2**63
 STATE_ORDER_LIMIT = 64
@@ -190,20 +190,30 @@ class StaleArray(_Spans[StaleSpan]):
 
 def _units(batches: Iterable[Any]) -> Iterator[Any]:
     """The batches regrouped into tables of whole chunks (the last one may end with a part
-    of one), so a chunk never straddles two tables."""
+    of one), so a chunk never straddles two tables. A rest shorter than a quarter of a
+    table joins the table before it rather than making one of its own (a one-hour log at
+    5 Hz is then one table)."""
     size = CHUNK_ROWS * UNIT_CHUNKS
+    held = None  # the last whole table, until the rest is known to be more than a short tail
     pending: list[Any] = []
     count = 0
     for batch in batches:
         pending.append(batch)
         count += batch.num_rows
-        if count >= size:
+        if held is not None and count > size // 4:
+            yield held
+            held = None
+        if held is None and count >= size:
             table = pa.Table.from_batches(pending)
             whole = count - count % CHUNK_ROWS
-            yield table.slice(0, whole)
+            held = table.slice(0, whole)
             rest = table.slice(whole)
             pending, count = rest.to_batches(), rest.num_rows
-    if count:
+    if held is not None and count:
+        yield pa.concat_tables([held, pa.Table.from_batches(pending)])
+    elif held is not None:
+        yield held
+    elif count:
         yield pa.Table.from_batches(pending)
 
 
@@ -303,7 +313,8 @@ LEFT_PER_PASS = 42
 PASSES = 4
 
 
-def chunk_fsums(grid: np.ndarray, top: float) -> list[float] | None:
+def chunk_fsums(grid: np.ndarray, top: float, high: np.ndarray | None = None
+                ) -> list[float] | None:
     """``math.fsum`` of each row of ``grid`` (finite floats, at most ``top`` in magnitude), to
     the last bit, or None when the values are too large for the method (above 2**1000:
     math.fsum itself may overflow on them). ``grid`` is used up.
@@ -315,14 +326,14 @@ def chunk_fsums(grid: np.ndarray, top: float) -> list[float] | None:
     sigma`` and ``x - q`` are exact and ``|x - q| <= 2**-53 * sigma``. Each pass takes about 42
     bits off the values; the few values left after the last go to math.fsum with the exact
     sums of the passes. math.fsum rounds the exact sum of what it is given, so this is
-    math.fsum of the row.
+    math.fsum of the row. ``high``, of the shape of ``grid``, is room to work in.
     """
     if grid.shape[1] > 2**SPREAD - 2:
         raise ValueError("a row of chunk_fsums holds at most 2**SPREAD - 2 values")
     if top > 2.0**1000:
         return None  # sigma would overflow
     sigma = math.ldexp(1.0, math.frexp(top)[1] + SPREAD)
-    high = np.empty_like(grid)
+    high = np.empty_like(grid) if high is None else high
     parts = []
     for _ in range(PASSES):
         np.add(grid, sigma, out=high)
@@ -369,6 +380,23 @@ def _bits(buffer: Any, offset: int, length: int) -> np.ndarray:
     return np.unpackbits(packed, count=offset + length, bitorder="little")[offset:].view(bool)
 
 
+class _Workspace:
+    """Two tables of chunks reused from column to column: a fresh array of 128 KiB or more
+    is mapped and unmapped by the C library each time, which costs more than the sums."""
+
+    def __init__(self) -> None:
+        self._room = np.zeros((2, 0))
+
+    def tables(self, chunks: int) -> tuple[np.ndarray, np.ndarray]:
+        """A zeroed table of ``chunks`` rows of CHUNK_ROWS, and one to work in."""
+        size = chunks * CHUNK_ROWS
+        if self._room.shape[1] < size:
+            self._room = np.zeros((2, size))
+        grid = self._room[0, :size].reshape(chunks, CHUNK_ROWS)
+        grid.fill(0.0)
+        return grid, self._room[1, :size].reshape(chunks, CHUNK_ROWS)
+
+
 class _Column:
     """The running statistics of one column, a table at a time."""
 
@@ -377,7 +405,7 @@ class _Column:
         self.gaps = _RunList()
         self.seen: set[str] = set()
 
-    def add(self, cells: Any, base: int) -> np.ndarray | None:
+    def add(self, cells: Any, base: int, work: _Workspace) -> np.ndarray | None:
         """Add a table's cells (rows from ``base``); returns where they are empty (None when
         no cell is)."""
         summary = self.summary
@@ -394,7 +422,7 @@ class _Column:
         else:
             values = _numbers_of(cells)  # an empty cell's slot is left out below
             if kind == "float":
-                self._floats(values, empty, rows)
+                self._floats(values, empty, rows, work)
             else:
                 self._ints(values if empty is None else values[~empty])
         if empty is not None:
@@ -407,8 +435,10 @@ class _Column:
         summary.minimum = low if summary.minimum is None else min(summary.minimum, low)
         summary.maximum = high if summary.maximum is None else max(summary.maximum, high)
 
-    def _floats(self, values: np.ndarray, empty: np.ndarray | None, rows: int) -> None:
-        present = values if empty is None else values[~empty]
+    def _floats(self, values: np.ndarray, empty: np.ndarray | None, rows: int,
+                work: _Workspace) -> None:
+        valid = None if empty is None else ~empty
+        present = values if valid is None else values[valid]
         if not len(present):
             return
         low, high = float(present.min()), float(present.max())
@@ -418,26 +448,27 @@ class _Column:
                        len(present))
         # the chunks as rows of a table, empty cells and the last chunk's missing rows zero
         chunks = -(-rows // CHUNK_ROWS)
-        grid = np.zeros(chunks * CHUNK_ROWS)
-        grid[:rows] = values
-        if empty is not None:
-            grid[:rows][empty] = 0.0
-            full = np.zeros(chunks * CHUNK_ROWS, dtype=bool)
-            full[:rows] = ~empty
+        grid, room = work.tables(chunks)
+        flat = grid.reshape(-1)[:rows]
+        if valid is None:
+            flat[:] = values
+            counts = [CHUNK_ROWS] * (chunks - 1) + [rows - (chunks - 1) * CHUNK_ROWS]
         else:
-            full = np.arange(chunks * CHUNK_ROWS) < rows
-        counts = np.count_nonzero(full.reshape(chunks, CHUNK_ROWS), axis=1).tolist()
-        sums = chunk_fsums(grid.reshape(chunks, CHUNK_ROWS), max(-low, high))
+            np.copyto(flat, values, where=valid)
+            padded = np.zeros(chunks * CHUNK_ROWS, dtype=bool)
+            padded[:rows] = valid
+            counts = np.count_nonzero(padded.reshape(chunks, CHUNK_ROWS), axis=1).tolist()
+        sums = chunk_fsums(grid, max(-low, high), room)
         summary = self.summary
-        for chunk, (count, total) in enumerate(zip(counts, sums or counts, strict=True)):
+        for chunk, count in enumerate(counts):
             if not count:
                 continue  # a chunk without a value adds nothing, as in stats._update
-            if sums is None or total == 0.0:
+            total = 0.0 if sums is None else sums[chunk]
+            if total == 0.0:
                 # math.fsum itself: its overflow error, and the sign of a zero sum
-                rows_of = slice(chunk * CHUNK_ROWS, (chunk + 1) * CHUNK_ROWS)
-                chunk_values = values[rows_of] if empty is None else values[rows_of][
-                    ~empty[rows_of]]
-                total = math.fsum(chunk_values.tolist())
+                part = slice(chunk * CHUNK_ROWS, (chunk + 1) * CHUNK_ROWS)
+                cells = values[part] if valid is None else values[part][valid[part]]
+                total = math.fsum(cells.tolist())
             summary.total += total
 
     def _ints(self, values: np.ndarray) -> None:
@@ -524,8 +555,9 @@ def summarize_clean(info: LogInfo) -> Summary:
     times_parts: list[np.ndarray] = []
     rows = 0
 
+    work = _Workspace()
     for table in _units(clean_batches(pa, info)):
-        empties = [acc.add(table.column(k), rows) for k, acc in enumerate(accs)]
+        empties = [acc.add(table.column(k), rows, work) for k, acc in enumerate(accs)]
         times_parts.append(_numbers_of(table.column(time_index)).copy())
         if state_index is not None:
             link.add(_runs_at(_count_states(states, table.column(state_index)), rows))

@@ -346,6 +346,19 @@ def test_a_state_column_of_many_texts_is_counted_in_their_order(tmp_path: Path) 
     assert_same(arrow, python)
 
 
+def test_a_run_across_the_edge_of_two_tables_is_one_gap(tmp_path: Path) -> None:
+    # rows 1000 to 1099 empty: tables of one chunk (1024 rows) from batches of a few rows
+    cells = ["1"] * 1000 + [""] * 100 + ["1"] * 1500
+    path = _one_column_log(tmp_path, "float", cells)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(arrow_stats, "UNIT_CHUNKS", 1)
+        patch.setattr(arrow_csv, "BLOCK_BYTES", 4096)
+        arrow, python = both_ways(path)
+    (gap,) = arrow.columns[-1].gaps
+    assert (gap.first_row, gap.last_row) == (1000, 1099)
+    assert_same(arrow, python)
+
+
 def test_int_sums_beyond_64_bits_are_exact(tmp_path: Path) -> None:
     cells = [str(2**63 - 1)] * 40 + ["-5"]
     arrow, python = both_ways(_one_column_log(tmp_path, "int", cells))
@@ -414,6 +427,8 @@ DAMAGE = {
     "a number longer than the csv module takes": (
         lambda t: _cell(t, 5, 4, "0" * 200_000 + "1"), True),
     "a text longer than the csv module takes": (lambda t: _cell(t, 5, 5, "y" * 140_000), True),
+    "the same over lines shorter than that": (
+        lambda t: _cell(t, 5, 5, '"' + ("y" * 50_000 + "\n") * 3 + '"'), True),
     "a header naming a column twice": (
         lambda t: t.replace("sens0.f1 (u)", "sens0.f0 (u)", 1), False),
 }
