@@ -16,12 +16,13 @@ it (the ``parquet`` extra).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from companion_core.logs.model import TIME, UTC, LogInfo
+from companion_core.logs.model import TIME, UTC, ColumnInfo, LogInfo
 
 BLOCK_BYTES = 1 << 20
 """Bytes pyarrow parses at a time (its default; larger blocks cost more CPU here)."""
@@ -31,7 +32,7 @@ class NotClean(Exception):
     """The log is not one pyarrow's CSV reader can read exactly as the Python reader."""
 
 
-def arrow_type(pa: Any, column: Any) -> Any:
+def arrow_type(pa: Any, column: ColumnInfo) -> Any:
     """The Arrow type of a column: float64, int64, bool, string; ``utc`` a UTC timestamp."""
     if column.name == UTC:
         return pa.timestamp("ms", tz="UTC")
@@ -60,39 +61,51 @@ def csv_options(pa: Any, info: LogInfo) -> tuple[Any, Any, Any]:
     return read, parse, convert
 
 
-def check_file(info: LogInfo) -> tuple[int, int, int]:
+@dataclasses.dataclass(frozen=True)
+class FileCheck:
+    """What :func:`check_file` found: the file's identity (inode, size, modification time),
+    to tell later whether it changed, and whether an ``x`` or ``X`` is in a row (see
+    :func:`clean_batches`)."""
+
+    identity: tuple[int, int, int]
+    x_in_rows: bool
+
+
+def check_file(info: LogInfo) -> FileCheck:
     """Raise NotClean unless the file itself can be read by pyarrow as by the Python reader:
     unique column names with ``time (s)`` among them, a last line with its newline (else it is
     torn, and the Python reader leaves it out), and no line longer than the csv module's
-    field limit (a longer cell is a malformed row for it, a value for pyarrow). Returns the
-    file's identity (inode, size, modification time) to tell later whether it changed."""
+    field limit (a longer cell is a malformed row for it, a value for pyarrow)."""
     names = [c.name for c in info.columns]
     if len(set(names)) != len(names) or TIME not in names:
         raise NotClean
+    header_end: int | None = None
+    x_in_rows = False
+    # A line longer than the limit covers a whole window of half the limit (or less) without
+    # a newline; the last window holds the file's last newline.
+    window = max(min(csv.field_size_limit() // 2, 1 << 16), 1)
+    block = bytearray(16 * window)
     try:
         with info.path.open("rb", buffering=0) as handle:
-            fd = handle.fileno()
-            stat = os.fstat(fd)
+            stat = os.fstat(handle.fileno())
             size = stat.st_size
-            if size == 0 or os.pread(fd, 1, size - 1) != b"\n":
+            if size == 0 or os.pread(handle.fileno(), 1, size - 1) != b"\n":
                 raise NotClean
-            # A line longer than the limit covers a whole window of half the limit without a
-            # newline; a line is rarely longer than a few kB, so each window's newline is
-            # found in its first read (the file itself is read by pyarrow, not here).
-            window = max(csv.field_size_limit() // 2, 1)
-            for start in range(0, size - window + 1, window):
-                if not _has_newline(fd, start, start + window):
+            start = 0
+            while count := handle.readinto(block):
+                if any(block.find(b"\n", k, min(k + window, count)) < 0
+                       for k in range(0, count, window)):
                     raise NotClean
+                if header_end is None:
+                    header_end = start + block.index(b"\n")
+                if not x_in_rows:
+                    after = max(header_end + 1 - start, 0)
+                    x_in_rows = (block.find(b"x", after, count) >= 0
+                                 or block.find(b"X", after, count) >= 0)
+                start += count
     except OSError:
         raise NotClean from None  # the Python reader says what is wrong
-    return stat.st_ino, size, stat.st_mtime_ns
-
-
-def _has_newline(fd: int, start: int, end: int, step: int = 8192) -> bool:
-    for offset in range(start, end, step):
-        if b"\n" in os.pread(fd, min(step, end - offset), offset):
-            return True
-    return False
+    return FileCheck((stat.st_ino, size, stat.st_mtime_ns), x_in_rows)
 
 
 def _identity(path: Path) -> tuple[int, int, int]:
@@ -119,6 +132,27 @@ def _check_batch(pc: Any, batch: Any, time_index: int, texts: list[int], limit: 
             raise NotClean
 
 
+def _no_hex(pa: Any, pc: Any, pcsv: Any, info: LogInfo, ints: list[str]) -> None:
+    """Raise NotClean if a cell of an int column holds an ``x`` or ``X``: pyarrow reads
+    ``0x1F`` as 31, the Python reader as an invalid cell. The int columns are read again, as
+    text, only for a log with an ``x`` in its rows at all (not one the logger writes: its
+    numbers are decimal, its states and times have none)."""
+    read, parse, _ = csv_options(pa, info)
+    as_text = pcsv.ConvertOptions(
+        column_types=dict.fromkeys(ints, pa.string()), null_values=[""],
+        strings_can_be_null=True, quoted_strings_can_be_null=True, check_utf8=False,
+        include_columns=ints)
+    try:
+        with pcsv.open_csv(info.path, read, parse, as_text) as reader:
+            for batch in reader:
+                for cells in batch.columns:
+                    if any(pc.any(pc.match_substring(cells, letter)).as_py()
+                           for letter in ("x", "X")):
+                        raise NotClean
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        raise NotClean from None
+
+
 def clean_batches(pa: Any, info: LogInfo) -> Iterator[Any]:
     """The log's rows as pyarrow RecordBatches, in file order; raises NotClean (before or
     between batches) where the Python reader would read something else.
@@ -130,6 +164,9 @@ def clean_batches(pa: Any, info: LogInfo) -> Iterator[Any]:
     import pyarrow.csv as pcsv
 
     before = check_file(info)
+    ints = [c.name for c in info.columns if c.type == "int" and c.name != UTC]
+    if before.x_in_rows and ints:
+        _no_hex(pa, pc, pcsv, info, ints)
     time_index = next(k for k, c in enumerate(info.columns) if c.name == TIME)
     texts = [k for k, c in enumerate(info.columns)
              if c.type not in ("float", "int", "bool") or c.name == UTC]
@@ -142,7 +179,7 @@ def clean_batches(pa: Any, info: LogInfo) -> Iterator[Any]:
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, UnicodeDecodeError):
         # a cell, a row or a byte the Python reader handles cell by cell
         raise NotClean from None
-    if _identity(info.path) != before:
+    if _identity(info.path) != before.identity:
         # written to while it was read (a live log): its last rows may be a torn line that
         # pyarrow took for a row; the Python reader leaves such a line out
         raise NotClean

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from companion_core.cli.logs import _show_text
@@ -220,8 +220,12 @@ def test_the_arrow_summary_is_the_python_summary(spec: dict[str, Any], tmp_path_
 
 
 @settings(max_examples=150, deadline=None)
-@given(text=st.text(alphabet="0123456789+-.eE_ x,infatyuro\u0663", min_size=1, max_size=8),
+@given(text=st.text(alphabet="0123456789+-.eE_ xX,infatyuro\u0663\t", min_size=1, max_size=8),
        kind=st.sampled_from(["float", "int", "bool"]))
+@example(text="0x1F", kind="int")  # 31 for pyarrow
+@example(text=" 0XA", kind="int")
+@example(text="nan", kind="float")
+@example(text="1_000", kind="float")  # 1000.0 for Python, not a number for pyarrow
 def test_a_cell_pyarrow_reads_is_the_value_the_python_reader_reads(
     text: str, kind: str, tmp_path_factory: Any
 ) -> None:
@@ -246,6 +250,26 @@ def test_a_cell_pyarrow_reads_is_the_value_the_python_reader_reads(
     except NotClean:
         assert summarize(info) == python  # the fallback
         return
+    assert_same(arrow, python)
+
+
+@settings(max_examples=150, deadline=None)
+@given(cells=st.lists(st.text(alphabet='ab ;"\n\r\x00é', max_size=6), min_size=1, max_size=12))
+def test_text_cells_as_they_are_give_the_python_summary(cells: list[str],
+                                                        tmp_path_factory: Any) -> None:
+    """Text cells written without quoting (a file edited by hand, or broken): quotes, delimiters
+    and line breaks where they fall. pyarrow reads the same, or the log falls back."""
+    path = _one_column_log(tmp_path_factory.mktemp("raw"), "str", ["x"] * len(cells))
+    lines = path.read_text().split("\n")
+    lines[1:-1] = [line[:-1] + cell for line, cell in zip(lines[1:-1], cells, strict=True)]
+    path.write_text("\n".join(lines), newline="")
+    info = info_of(path)
+    python = summarize(info, arrow=False)
+    try:
+        arrow = arrow_stats.summarize_clean(infer_types(info))
+    except NotClean:
+        arrow = summarize(info)
+        assert isinstance(arrow.stale, list)  # the fallback
     assert_same(arrow, python)
 
 
@@ -416,6 +440,7 @@ DAMAGE = {
     "a number too large for a float": (lambda t: _cell(t, 5, 3, "1e400"), True),
     "an int beyond 64 bits": (lambda t: _cell(t, 5, 4, str(2**64)), False),
     "an int written as a float": (lambda t: _cell(t, 5, 4, "3.0"), False),
+    "an int in hexadecimal": (lambda t: _cell(t, 5, 4, "0x1F"), True),
     "a 1 in a bool column": (lambda t: _cell(t, 5, 6, "1"), True),
     "a short row": (lambda t: t + "3.000;2026-12-13T10:30:03.000Z;armed\n", True),
     "a long row": (lambda t: t.replace("\n", ";x\n", 3).replace(";x\n", "\n", 2), True),
@@ -449,6 +474,14 @@ def test_a_log_that_does_not_read_cleanly_falls_back_to_the_python_pass(
     assert isinstance(summary.stale, list)  # the Python pass's
     assert_same(summary, python)
     assert bool(summary.messages()) == reported, summary.messages()
+
+
+def test_an_x_in_a_text_cell_is_no_reason_to_fall_back(tmp_path: Path) -> None:
+    path = _clean(tmp_path)
+    path.write_text(_cell(path.read_text(), 5, 5, "max 0x1F"))
+    assert arrow_csv.check_file(info_of(path)).x_in_rows
+    arrow, python = both_ways(path)  # the int columns read again as text: no hexadecimal
+    assert_same(arrow, python)
 
 
 def test_a_log_written_to_while_pyarrow_reads_it_falls_back(tmp_path: Path) -> None:

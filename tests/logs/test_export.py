@@ -252,6 +252,8 @@ def test_a_log_that_does_not_read_cleanly_is_exported_by_the_python_reader(
         "a bad utc": (text.replace("10:30:00.100Z", "10:30:00.100"), True),
         "a 1 in a bool column": (text.replace(";true;", ";1;"), True),
         "bad bytes": (text.replace("hello", "h\udcffllo"), False),
+        # 31 for pyarrow, an invalid cell for the Python reader
+        "an int in hexadecimal": (text.replace(";3;", ";0x1F;"), True),
         # a cell for pyarrow, a malformed row for the csv module
         "a cell longer than the csv module takes": (text.replace("hello", "y" * 140_000),
                                                      True),
