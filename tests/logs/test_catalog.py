@@ -79,6 +79,27 @@ def test_a_missing_sidecar_falls_back_to_the_csv(logs: Path) -> None:
     assert info.clock_source == "unknown (no sidecar)" and info.rate_hz is None
 
 
+def test_a_quoted_cell_with_a_carriage_return_is_read_as_one_cell(logs: Path) -> None:
+    """Without a sidecar the first and last rows are read from the CSV: a quoted text cell
+    holding a carriage return (a STATUSTEXT, say) is one cell, not a parse error."""
+    logfile = only(logs)
+    logfile.sidecar.unlink()
+    data = logfile.path.read_bytes()
+    header, first, *_, last = data.decode().split("\n")[:-1]
+    cells = last.split(";")
+    cells[1] = cells[1].replace(cells[1][:4], "2031")  # a later utc, so this is the last row
+    cells[-1] = '"line one\rline two"'
+    logfile.path.chmod(0o644)
+    logfile.path.write_bytes(data + (";".join(cells) + "\n").encode())
+    first_cells = first.split(";")
+    first_cells[-1] = '"a\rb"'
+    logfile.path.write_bytes(logfile.path.read_bytes().replace(
+        (first + "\n").encode(), (";".join(first_cells) + "\n").encode(), 1))
+    logfile.path.chmod(0o444)
+    info = describe(only(logs))
+    assert info.ended_utc == cells[1] and info.started_utc == first_cells[1]
+
+
 def test_a_writable_csv_without_sidecar_is_unfinished(kit: Any, logs: Path) -> None:
     logfile = only(logs)
     logfile.sidecar.unlink()
