@@ -23,8 +23,8 @@ from __future__ import annotations
 import itertools
 import math
 import operator
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from typing import Any, TypeVar, overload
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, overload
 
 import numpy as np
 import pyarrow as pa
@@ -32,6 +32,7 @@ import pyarrow.compute as pc
 
 from companion_core.logs.arrow_csv import NotClean, clean_batches
 from companion_core.logs.gaps import (
+    LazySpans,
     RowGap,
     SensorFault,
     Span,
@@ -65,24 +66,7 @@ Runs = tuple[np.ndarray, np.ndarray]
 """First and last rows (inclusive, from 0) of runs of rows, as two int64 arrays."""
 
 
-T = TypeVar("T")
-
-
-class _Spans(Sequence[T]):
-    """A sequence of spans built when looked at, equal to a list of the same spans."""
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, Sequence):
-            return NotImplemented
-        return len(self) == len(other) and list(self) == list(other)
-
-    __hash__ = None  # type: ignore[assignment]
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({len(self)} spans)"
-
-
-class SpanArray(_Spans[Span]):
+class SpanArray(LazySpans[Span]):
     """Spans held as arrays of first and last rows; a :class:`Span` is built when asked for."""
 
     def __init__(self, runs: Runs, times: list[float]) -> None:
@@ -107,7 +91,7 @@ class SpanArray(_Spans[Span]):
             yield span_of(first, last, self.times)
 
 
-class StaleArray(_Spans[StaleSpan]):
+class StaleArray(LazySpans[StaleSpan]):
     """Stale spans, the runs of each owner (a (group, column) pair of ``owners``) as arrays.
     Seen as a sequence, they are in the Python pass's order (first row, group, column),
     sorted at the first look; :meth:`per_owner`, all that the text and the JSON need, does

@@ -24,9 +24,10 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import operator
 from array import array
-from collections.abc import Sequence
-from typing import Any, Literal
+from collections.abc import Iterator, Sequence
+from typing import Any, Literal, TypeVar, overload
 
 RowRange = tuple[int, int]
 """First and last row (inclusive), counted from 0."""
@@ -143,9 +144,66 @@ class Span:
                 f"{self.rows} row{'s' if self.rows != 1 else ''})")
 
 
-def spans(ranges: list[RowRange], times: Sequence[float]) -> list[Span]:
-    """Row ranges as spans of time, given every row's ``time (s)``."""
-    return [span_of(first, last, times) for first, last in ranges]
+T = TypeVar("T")
+
+
+class LazySpans(Sequence[T]):
+    """A sequence of spans built when looked at, equal to a list of the same spans.
+
+    A long log with scattered empty cells has hundreds of thousands of runs (120,000 in an hour
+    of the offline benchmark's log); a :class:`Span` object for each was most of what
+    ``logs show`` held (40 MiB an hour), while all it lists are 20 per owner and counts."""
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Sequence):
+            return NotImplemented
+        return len(self) == len(other) and list(self) == list(other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({len(self)} spans)"
+
+
+class RangeSpans(LazySpans[Span]):
+    """Row ranges (``ranges``, kept as they are) seen as spans of time."""
+
+    def __init__(self, ranges: list[RowRange], times: Sequence[float]) -> None:
+        self.ranges = ranges
+        self.times = times
+
+    def __len__(self) -> int:
+        return len(self.ranges)
+
+    @overload
+    def __getitem__(self, index: int) -> Span: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[Span]: ...
+    def __getitem__(self, index: int | slice) -> Span | list[Span]:
+        if isinstance(index, slice):
+            return [self[k] for k in range(*index.indices(len(self)))]
+        first, last = self.ranges[operator.index(index)]
+        return span_of(first, last, self.times)
+
+    def __iter__(self) -> Iterator[Span]:
+        times = self.times
+        for first, last in self.ranges:
+            yield span_of(first, last, times)
+
+    def longest_s(self) -> float | None:
+        """The longest span's ``duration_s``, without building the spans."""
+        times, final = self.times, len(self.times) - 1
+        longest: float | None = None
+        for first, last in self.ranges:
+            duration = round((times[last + 1] if last < final else times[last]) - times[first], 3)
+            if longest is None or duration > longest:
+                longest = duration
+        return longest
+
+
+def spans(ranges: list[RowRange], times: Sequence[float]) -> RangeSpans:
+    """Row ranges as spans of time, given every row's ``time (s)`` (built when looked at)."""
+    return RangeSpans(ranges, times)
 
 
 def span_of(first: int, last: int, times: Sequence[float]) -> Span:
@@ -202,6 +260,36 @@ class StaleSpan:
     def text(self) -> str:
         what = self.column or f"{self.group} (every field)"
         return f"{what}: empty {self.span.text()}"
+
+
+class StaleSpans(LazySpans[StaleSpan]):
+    """Stale spans kept as ``(first row, group, column, last row)`` tuples, sorted, each
+    :class:`StaleSpan` built when looked at."""
+
+    def __init__(self, items: list[tuple[int, str, str, int]], times: Sequence[float]) -> None:
+        items.sort()
+        self.items = items
+        self.times = times
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    @overload
+    def __getitem__(self, index: int) -> StaleSpan: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[StaleSpan]: ...
+    def __getitem__(self, index: int | slice) -> StaleSpan | list[StaleSpan]:
+        if isinstance(index, slice):
+            return [self[k] for k in range(*index.indices(len(self)))]
+        return self._made(self.items[operator.index(index)])
+
+    def __iter__(self) -> Iterator[StaleSpan]:
+        for item in self.items:
+            yield self._made(item)
+
+    def _made(self, item: tuple[int, str, str, int]) -> StaleSpan:
+        first, group, column, last = item
+        return StaleSpan(group, column or None, span_of(first, last, self.times))
 
 
 @dataclasses.dataclass(frozen=True)

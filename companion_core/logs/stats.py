@@ -23,12 +23,14 @@ from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 from companion_core.logs.gaps import (
+    RangeSpans,
     RowGap,
     RowRange,
     Runs,
     SensorFault,
     Span,
     StaleSpan,
+    StaleSpans,
     fault_kind,
     row_gaps,
     row_period,
@@ -117,7 +119,7 @@ class Summary:
     period_s: float | None
     states: list[tuple[str, int]]
     columns: list[ColumnSummary]
-    link_lost: list[Span]
+    link_lost: Sequence[Span]
     sensor_faults: list[SensorFault]
     stale: Sequence[StaleSpan]
     missing_rows: list[RowGap]
@@ -259,8 +261,9 @@ def summarize(info: LogInfo, *, arrow: bool = True) -> Summary:
             _group_empty(group_runs[group], [empties[k] for k in members], base, size)
 
     for acc in accs:
-        acc.summary.gaps = spans(acc.runs.finish(), times)
-        acc.summary.longest_gap_s = max((g.duration_s for g in acc.summary.gaps), default=None)
+        gaps = spans(acc.runs.finish(), times)
+        acc.summary.gaps = gaps
+        acc.summary.longest_gap_s = gaps.longest_s()
     link_ranges = link_runs.finish()
     period = row_period(info.rate_hz, times)
     faults, stale = _classify(info, groups, group_runs, accs, link_ranges, times)
@@ -355,11 +358,11 @@ def _group_empty(runs: Runs, members: list[list[int]], base: int, size: int) -> 
 def _classify(
     info: LogInfo, groups: dict[str, list[int]], group_runs: dict[str, Runs], accs: list[_Acc],
     link_ranges: list[RowRange], times: array[float],
-) -> tuple[list[SensorFault], list[StaleSpan]]:
+) -> tuple[list[SensorFault], Sequence[StaleSpan]]:
     health = {s.group: s.health for s in info.sensors}
     stale_after = {s.group: s.stale_after_s for s in info.sensors}
     faults: list[SensorFault] = []
-    stale: list[StaleSpan] = []
+    stale: list[tuple[int, str, str, int]] = []  # (first row, group, column, last row)
     for group, members in groups.items():
         empty = group_runs[group].finish()
         sensor = info.columns[members[0]].kind == "sensor"
@@ -370,16 +373,17 @@ def _classify(
         else:
             # While the link is lost every MAVLink cell is empty: that is the link loss, not a
             # stale message; what remains is a message that stopped arriving with the link up.
-            stale += [StaleSpan(group, None, s)
-                      for s in spans(subtract(empty, link_ranges), times)]
+            stale += [(first, group, "", last)
+                      for first, last in subtract(empty, link_ranges)]
             explained = _union(empty, link_ranges)
         for k in members:
             column = accs[k].summary
-            own = [(g.first_row, g.last_row) for g in column.gaps]
-            stale += [StaleSpan(group, column.column.name, s)
-                      for s in spans(subtract(own, explained), times)]
-    stale.sort(key=lambda s: (s.span.first_row, s.group, s.column or ""))
-    return faults, stale
+            gaps = column.gaps
+            own = (gaps.ranges if isinstance(gaps, RangeSpans)
+                   else [(g.first_row, g.last_row) for g in gaps])
+            name = column.column.name
+            stale += [(first, group, name, last) for first, last in subtract(own, explained)]
+    return faults, StaleSpans(stale, times)
 
 
 def _union(a: list[RowRange], b: list[RowRange]) -> list[RowRange]:

@@ -25,6 +25,7 @@ from companion_core.cli.logs import _show_text
 from companion_core.logs import arrow_csv, arrow_stats, stats
 from companion_core.logs.arrow_csv import NotClean
 from companion_core.logs.catalog import describe
+from companion_core.logs.gaps import StaleSpans
 from companion_core.logs.reader import CHUNK_ROWS, infer_types
 from companion_core.logs.stats import MAX_DISTINCT, summarize
 from companion_core.sinks.csv import quote
@@ -269,7 +270,7 @@ def test_text_cells_as_they_are_give_the_python_summary(cells: list[str],
         arrow = arrow_stats.summarize_clean(infer_types(info))
     except NotClean:
         arrow = summarize(info)
-        assert isinstance(arrow.stale, list)  # the fallback
+        assert isinstance(arrow.stale, StaleSpans)  # the fallback: the Python pass
     assert_same(arrow, python)
 
 
@@ -471,7 +472,7 @@ def test_a_log_that_does_not_read_cleanly_falls_back_to_the_python_pass(
         arrow_stats.summarize_clean(infer_types(info))
     python = summarize(info, arrow=False)
     summary = summarize(info)
-    assert isinstance(summary.stale, list)  # the Python pass's
+    assert isinstance(summary.stale, StaleSpans)  # the Python pass's
     assert_same(summary, python)
     assert bool(summary.messages()) == reported, summary.messages()
 

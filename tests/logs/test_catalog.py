@@ -85,7 +85,7 @@ def test_a_quoted_cell_with_a_carriage_return_is_read_as_one_cell(logs: Path) ->
     logfile = only(logs)
     logfile.sidecar.unlink()
     data = logfile.path.read_bytes()
-    header, first, *_, last = data.decode().split("\n")[:-1]
+    _header, first, *_, last = data.decode().split("\n")[:-1]
     cells = last.split(";")
     cells[1] = cells[1].replace(cells[1][:4], "2031")  # a later utc, so this is the last row
     cells[-1] = '"line one\rline two"'

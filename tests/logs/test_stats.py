@@ -176,3 +176,22 @@ def test_a_first_value_within_the_staleness_limit_is_a_start_up_not_a_fault(
     assert fault_kind(span, None) == "no_data_yet"  # without a sidecar: unknown, reported
     text = SensorFault("scd4x", fault_kind(span, 15.0), span).text()
     assert ("first value after" in text) == (kind == "start_up")
+
+
+def test_spans_are_built_when_looked_at_and_equal_the_eager_ones() -> None:
+    """A log with scattered empty cells has hundreds of thousands of runs: the Python pass
+    keeps them as row ranges and makes a Span (or StaleSpan) only when one is looked at."""
+    from companion_core.logs.gaps import RangeSpans, StaleSpan, StaleSpans, span_of, spans
+
+    times = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.4]
+    ranges = [(0, 0), (2, 3), (6, 6)]
+    lazy = spans(ranges, times)
+    eager = [span_of(first, last, times) for first, last in ranges]
+    assert isinstance(lazy, RangeSpans) and lazy.ranges is ranges
+    assert lazy == eager and list(lazy) == eager and lazy[1] == eager[1] and lazy[-1] == eager[2]
+    assert lazy[0:2] == eager[0:2] and len(lazy) == 3 and bool(spans([], times)) is False
+    assert lazy.longest_s() == max(s.duration_s for s in eager) == 0.4
+    assert spans([], times).longest_s() is None
+    stale = StaleSpans([(2, "VFR_HUD", "VFR_HUD.alt (m)", 3), (0, "VFR_HUD", "", 0)], times)
+    assert list(stale) == [StaleSpan("VFR_HUD", None, eager[0]),
+                           StaleSpan("VFR_HUD", "VFR_HUD.alt (m)", eager[1])]  # sorted
