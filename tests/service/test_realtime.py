@@ -290,8 +290,9 @@ def test_queueing_a_row_never_waits_for_a_stalled_disk() -> None:
         worst = max(worst, time.perf_counter() - before)
     writer.end(session, "disarmed", {})  # never dropped, even with the queue full
     assert worst < 0.01
-    # at most 50 wait (plus the one being written, if the thread took it already)
-    assert 500 - 50 - 1 <= writer.dropped_queue <= 500 - 50
+    # at most 50 wait beside the batch the thread took before the disk stalled it: that batch
+    # is one row, or up to 50 when the thread woke late on a loaded machine
+    assert 500 - 2 * 50 <= writer.dropped_queue <= 500 - 50
     sink.release.set()
     assert writer.stop(timeout=2.0)
     assert 1 + sink.rows + writer.dropped_queue == 500  # the first row opened the file
