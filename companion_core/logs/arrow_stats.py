@@ -22,9 +22,8 @@ from __future__ import annotations
 
 import itertools
 import math
-import operator
 from collections.abc import Callable, Iterable, Iterator
-from typing import Any, overload
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -76,15 +75,8 @@ class SpanArray(LazySpans[Span]):
     def __len__(self) -> int:
         return len(self.first)
 
-    @overload
-    def __getitem__(self, index: int) -> Span: ...
-    @overload
-    def __getitem__(self, index: slice) -> list[Span]: ...
-    def __getitem__(self, index: int | slice) -> Span | list[Span]:
-        if isinstance(index, slice):
-            return [self[k] for k in range(*index.indices(len(self)))]
-        k = range(len(self))[operator.index(index)]  # IndexError, negative indexes
-        return span_of(int(self.first[k]), int(self.last[k]), self.times)
+    def _item(self, index: int) -> Span:
+        return span_of(int(self.first[index]), int(self.last[index]), self.times)
 
     def __iter__(self) -> Iterator[Span]:
         for first, last in zip(self.first.tolist(), self.last.tolist(), strict=True):
@@ -129,17 +121,9 @@ class StaleArray(LazySpans[StaleSpan]):
                             owner[order].tolist())
         return self._sorted
 
-    @overload
-    def __getitem__(self, index: int) -> StaleSpan: ...
-    @overload
-    def __getitem__(self, index: slice) -> list[StaleSpan]: ...
-    def __getitem__(self, index: int | slice) -> StaleSpan | list[StaleSpan]:
+    def _item(self, index: int) -> StaleSpan:
         first, last, owner = self._in_order()
-        if isinstance(index, slice):
-            return [self._span(owner[k], first[k], last[k])
-                    for k in range(*index.indices(len(self)))]
-        k = range(len(self))[operator.index(index)]
-        return self._span(owner[k], first[k], last[k])
+        return self._span(owner[index], first[index], last[index])
 
     def __iter__(self) -> Iterator[StaleSpan]:
         first, last, owner = self._in_order()

@@ -164,6 +164,19 @@ class LazySpans(Sequence[T]):
     def __repr__(self) -> str:
         return f"{type(self).__name__}({len(self)} spans)"
 
+    def _item(self, index: int) -> T:
+        """The item at ``index``, 0 <= index < len(self)."""
+        raise NotImplementedError
+
+    @overload
+    def __getitem__(self, index: int) -> T: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[T]: ...
+    def __getitem__(self, index: int | slice) -> T | list[T]:
+        if isinstance(index, slice):
+            return [self._item(k) for k in range(*index.indices(len(self)))]
+        return self._item(range(len(self))[operator.index(index)])  # IndexError, negatives
+
 
 class RangeSpans(LazySpans[Span]):
     """Row ranges (``ranges``, kept as they are) seen as spans of time."""
@@ -175,14 +188,8 @@ class RangeSpans(LazySpans[Span]):
     def __len__(self) -> int:
         return len(self.ranges)
 
-    @overload
-    def __getitem__(self, index: int) -> Span: ...
-    @overload
-    def __getitem__(self, index: slice) -> list[Span]: ...
-    def __getitem__(self, index: int | slice) -> Span | list[Span]:
-        if isinstance(index, slice):
-            return [self[k] for k in range(*index.indices(len(self)))]
-        first, last = self.ranges[operator.index(index)]
+    def _item(self, index: int) -> Span:
+        first, last = self.ranges[index]
         return span_of(first, last, self.times)
 
     def __iter__(self) -> Iterator[Span]:
@@ -192,10 +199,10 @@ class RangeSpans(LazySpans[Span]):
 
     def longest_s(self) -> float | None:
         """The longest span's ``duration_s``, without building the spans."""
-        times, final = self.times, len(self.times) - 1
+        times = self.times
         longest: float | None = None
         for first, last in self.ranges:
-            duration = round((times[last + 1] if last < final else times[last]) - times[first], 3)
+            duration = round(span_end(last, times) - times[first], 3)  # Span.duration_s
             if longest is None or duration > longest:
                 longest = duration
         return longest
@@ -206,11 +213,15 @@ def spans(ranges: list[RowRange], times: Sequence[float]) -> RangeSpans:
     return RangeSpans(ranges, times)
 
 
+def span_end(last: int, times: Sequence[float]) -> float:
+    """A span's ``end_s``: the time of the row after its ``last``, or of ``last`` at the end."""
+    return times[last + 1] if last < len(times) - 1 else times[last]
+
+
 def span_of(first: int, last: int, times: Sequence[float]) -> Span:
     """Rows ``first`` to ``last`` as a span of time, given every row's ``time (s)``."""
-    final = len(times) - 1
-    return Span(first, last, times[first], times[last + 1] if last < final else times[last],
-                first == 0, last == final)
+    return Span(first, last, times[first], span_end(last, times), first == 0,
+                last == len(times) - 1)
 
 
 def fault_kind(span: Span, stale_after_s: float | None = None) -> FaultKind:
@@ -274,22 +285,12 @@ class StaleSpans(LazySpans[StaleSpan]):
     def __len__(self) -> int:
         return len(self.items)
 
-    @overload
-    def __getitem__(self, index: int) -> StaleSpan: ...
-    @overload
-    def __getitem__(self, index: slice) -> list[StaleSpan]: ...
-    def __getitem__(self, index: int | slice) -> StaleSpan | list[StaleSpan]:
-        if isinstance(index, slice):
-            return [self[k] for k in range(*index.indices(len(self)))]
-        return self._made(self.items[operator.index(index)])
+    def _item(self, index: int) -> StaleSpan:
+        first, group, column, last = self.items[index]
+        return StaleSpan(group, column or None, span_of(first, last, self.times))
 
     def __iter__(self) -> Iterator[StaleSpan]:
-        for item in self.items:
-            yield self._made(item)
-
-    def _made(self, item: tuple[int, str, str, int]) -> StaleSpan:
-        first, group, column, last = item
-        return StaleSpan(group, column or None, span_of(first, last, self.times))
+        return map(self._item, range(len(self.items)))
 
 
 @dataclasses.dataclass(frozen=True)
