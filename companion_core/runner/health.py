@@ -69,6 +69,9 @@ class FaultCounts:
 
     def as_dict(self) -> dict[str, Any]:
         # every field is a number: no deep copy (dataclasses.asdict) for a once-a-second status
-        return {"glitches": self.glitches, "outages": self.outages,
-                "outage_s": round(self.outage_s, 3), "reinits": self.reinits,
-                "brownouts": self.brownouts}
+        data = {name: getattr(self, name) for name in _FAULT_FIELDS}
+        data["outage_s"] = round(data["outage_s"], 3)
+        return data
+
+
+_FAULT_FIELDS = tuple(f.name for f in dataclasses.fields(FaultCounts))
