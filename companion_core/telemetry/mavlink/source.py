@@ -667,8 +667,9 @@ class MavlinkSource(TelemetrySource):
     def _ask_for_heartbeat(self, now: float) -> None:
         """MAV_CMD_REQUEST_MESSAGE for HEARTBEAT, to every autopilot (or the configured system):
         the autopilot answers at once with the heartbeat that says whether it is armed, instead
-        of up to a second later (ArduPilot and PX4 send any streamed message on request). Sent
-        with our own heartbeat while no autopilot is locked onto or its link is lost."""
+        of up to a second later (ArduPilot maps HEARTBEAT in its REQUEST_MESSAGE table; one
+        that does not answer costs nothing: its next heartbeat comes as before). Sent with our
+        own heartbeat while no autopilot is locked onto or its link is lost."""
         target = self.options.target_system or 0
         self._send(self._tx.command_long_encode(
             target, MAV_COMP_ID_AUTOPILOT1, MAV_CMD_REQUEST_MESSAGE, 0,
