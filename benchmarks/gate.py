@@ -189,6 +189,8 @@ def ingest_figures(tlog: Path, scratch: Path, repeat: int) -> dict[str, Any]:
                                environ={}).settings
         counts["convert"] = convert_tlog(tlog, settings, registry).frames
 
+    for function in (raw, live, convert):
+        function()  # unmeasured: first imports (compiled from source without bytecode), caches
     runs: dict[str, list[float]] = {"raw": [], "live": [], "convert": []}
     for _ in range(repeat):  # interleaved: a drift of the machine hits all three alike
         for name, function in (("raw", raw), ("live", live), ("convert", convert)):
